@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# Installs every Debian package (and the pinned npm tools) that citymesh's build, tests and
+# benchmarks need. Idempotent: a second run installs nothing and takes a few seconds.
+# Run as root on Debian 12 (bookworm), e.g. `sudo deploy/install-deps.sh`.
+set -euo pipefail
+
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+top="$(cd "$here/.." && pwd)"
+
+packages=(
+  # toolchain
+  build-essential cmake ninja-build ccache pkg-config git
+  # libraries of the design card
+  libeigen3-dev libceres-dev libopencv-dev libpcl-dev libopenmpi-dev libcgal-dev
+  libboost-dev nlohmann-json3-dev libsqlite3-dev sqlite3 libdraco-dev draco
+  libproj-dev proj-bin proj-data libembree-dev
+  # the small kept libraries (DESIGN.md §6)
+  libabsl-dev libcli11-dev libspdlog-dev libfmt-dev libvalijson-dev libarchive-dev libssl-dev
+  libtbb-dev libtinygltf-dev libstb-dev libexiv2-dev
+  # tests and benchmarks
+  libgtest-dev libgmock-dev libbenchmark-dev wrk curl jq zip unzip tar python3
+)
+
+missing=()
+for p in "${packages[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "install-deps: installing ${#missing[@]} Debian packages: ${missing[*]}"
+  if [ "$(id -u)" -ne 0 ]; then
+    echo "install-deps: must run as root to install packages (try: sudo $0)" >&2
+    exit 1
+  fi
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -qq
+  apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+else
+  echo "install-deps: all ${#packages[@]} Debian packages present"
+fi
+
+# Node.js with npm: Debian's nodejs package conflicts with the npm that ships inside newer
+# nodejs builds, so only install Debian's when no npm is on the machine.
+if ! command -v npm >/dev/null 2>&1; then
+  echo "install-deps: installing Debian nodejs + npm"
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends nodejs npm >/dev/null
+fi
+
+# npm tools used by tests (validators), pinned by tools/package-lock.json.
+if [ -f "$top/tools/package.json" ]; then
+  if [ ! -d "$top/tools/node_modules" ] || [ "$top/tools/package-lock.json" -nt "$top/tools/node_modules" ]; then
+    echo "install-deps: installing npm tools (tools/package-lock.json)"
+    (cd "$top/tools" && npm ci --no-audit --no-fund --loglevel=error && touch node_modules)
+  else
+    echo "install-deps: npm tools present"
+  fi
+fi
