@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# make bench: every benchmark prints JSON lines and compares against a baseline measured in the
+# same run (machines here are noisy: ratios, not absolute times). Usage: run.sh BUILD_DIR
+set -euo pipefail
+build="$(cd "${1:-build}" && pwd)"
+here="$(cd "$(dirname "$0")" && pwd)"
+top="$(cd "$here/../.." && pwd)"
+export CITYMESH_BIN_DIR="$build/bin" CITYMESH_SOURCE_DIR="$top"
+
+python3 "$here/bench_server.py"
+if [ -x "$top/tests/sim/bench_sim.sh" ]; then
+  bash "$top/tests/sim/bench_sim.sh" "$build"
+fi

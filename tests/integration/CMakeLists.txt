@@ -1,0 +1,15 @@
+# Cross-process tests: real citymesh-server and citymesh-worker processes over 127.0.0.1 with a
+# real SQLite file (harness.py). Python standard library only.
+find_package(Python3 REQUIRED COMPONENTS Interpreter)
+
+function(add_citymesh_integration_test name)
+  add_test(NAME integration/${name}
+           COMMAND ${Python3_EXECUTABLE} -m unittest -v test_${name}
+           WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
+  set_tests_properties(integration/${name} PROPERTIES TIMEOUT 600 LABELS integration
+    ENVIRONMENT "CITYMESH_BIN_DIR=${CMAKE_RUNTIME_OUTPUT_DIRECTORY};CITYMESH_SOURCE_DIR=${PROJECT_SOURCE_DIR};PYTHONDONTWRITEBYTECODE=1")
+endfunction()
+
+add_citymesh_integration_test(upload_jobs)
+add_citymesh_integration_test(crash)
+add_citymesh_integration_test(bad_input)
