@@ -1,0 +1,30 @@
+# citymesh_api: the contract shared by server, worker, CLI and tests (see README.md here).
+# The JSON Schemas are embedded into the library so binaries validate without data files.
+set(CITYMESH_API_SCHEMAS
+  schemas/block.schema.json
+  schemas/job_request.schema.json
+  schemas/job_status.schema.json
+  schemas/problem.schema.json
+  schemas/report.schema.json)
+
+add_citymesh_library(citymesh_api
+  SOURCES block.cc schemas.cc problem.cc pipeline.cc http_client.cc sha256.cc
+  DEPS absl::status absl::statusor absl::strings nlohmann_json::nlohmann_json Boost::headers
+       OpenSSL::Crypto citymesh_valijson Eigen3::Eigen Threads::Threads)
+# Same generator as citymesh_embed_files() (cmake/EmbedFiles.cmake), called directly because that
+# helper's custom command lacks VERBATIM: with more than one file the ';'-separated list reaches
+# the shell unquoted and the build fails. Switch back once the helper is fixed.
+set(_api_embedded ${PROJECT_BINARY_DIR}/generated/citymesh_api_embedded.cc)
+set(_api_schema_files)
+foreach(f ${CITYMESH_API_SCHEMAS})
+  list(APPEND _api_schema_files ${CMAKE_CURRENT_SOURCE_DIR}/${f})
+endforeach()
+add_custom_command(OUTPUT ${_api_embedded}
+  COMMAND ${CMAKE_COMMAND} -DOUT=${_api_embedded}
+          -DFUNCTION=citymesh::api::internal::EmbeddedSchemaFiles -DHEADER=api/embedded_schemas.h
+          -DBASE_DIR=${CMAKE_CURRENT_SOURCE_DIR}/schemas "-DFILES=${_api_schema_files}"
+          -P ${PROJECT_SOURCE_DIR}/cmake/EmbedFiles.cmake
+  DEPENDS ${_api_schema_files} ${PROJECT_SOURCE_DIR}/cmake/EmbedFiles.cmake
+  COMMENT "Embedding citymesh_api JSON Schemas"
+  VERBATIM)
+target_sources(citymesh_api PRIVATE ${_api_embedded})

@@ -1,0 +1,56 @@
+#include "api/pipeline.h"
+
+#include <set>
+
+#include "absl/strings/str_cat.h"
+#include "api/absl_compat.h"
+
+namespace citymesh::api {
+
+const std::vector<StageSpec>& PipelineStages() {
+  // DESIGN.md §3 order. Append new stages after their dependencies (see pipeline.h).
+  static const std::vector<StageSpec> stages = {
+      {.name = "validate", .depends_on = {}, .cost_weight = 1, .testing_only = false},
+      // Scheduler tests only: sleeps, fails, crashes or allocates on request (job option
+      // "testing"), optionally fanned out into several tasks.
+      {.name = "testing_sleep", .depends_on = {"validate"}, .cost_weight = 1, .testing_only = true},
+  };
+  return stages;
+}
+
+const StageSpec* FindStage(std::string_view name) {
+  for (const StageSpec& s : PipelineStages()) {
+    if (s.name == name) return &s;
+  }
+  return nullptr;
+}
+
+absl::Status CheckPipeline(const std::vector<StageSpec>& stages) {
+  std::set<std::string_view> seen;
+  for (const StageSpec& s : stages) {
+    if (s.name.empty()) return absl::InvalidArgumentError("stage with an empty name");
+    if (!(s.cost_weight > 0)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("stage ", ToAbsl(s.name), ": cost_weight must be > 0"));
+    }
+    for (std::string_view dep : s.depends_on) {
+      if (!seen.count(dep)) {
+        return absl::InvalidArgumentError(absl::StrCat("stage ", ToAbsl(s.name), ": depends on '",
+                                                       ToAbsl(dep),
+                                                       "', which is not an earlier stage"));
+      }
+      for (const StageSpec& d : stages) {
+        if (d.name == dep && d.testing_only && !s.testing_only) {
+          return absl::InvalidArgumentError(absl::StrCat(
+              "stage ", ToAbsl(s.name), ": depends on testing-only stage '", ToAbsl(dep), "'"));
+        }
+      }
+    }
+    if (!seen.insert(s.name).second) {
+      return absl::InvalidArgumentError(absl::StrCat("duplicate stage ", ToAbsl(s.name)));
+    }
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace citymesh::api

@@ -1,0 +1,151 @@
+#include "api/schemas.h"
+
+#include <map>
+#include <memory>
+#include <string>
+#include <valijson/adapters/nlohmann_json_adapter.hpp>
+#include <valijson/schema.hpp>
+#include <valijson/schema_parser.hpp>
+#include <valijson/validation_results.hpp>
+#include <valijson/validator.hpp>
+
+#include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_replace.h"
+#include "api/absl_compat.h"
+#include "api/embedded_schemas.h"
+#include "api/problem.h"
+
+namespace citymesh::api {
+namespace {
+
+constexpr std::string_view kSuffix = ".schema.json";
+
+struct LoadedSchema {
+  std::string_view text;
+  std::unique_ptr<valijson::Schema> schema;
+  std::string load_error;  // non-empty when the embedded file is broken (a build defect)
+};
+
+// Parsed once, on first use, and read-only afterwards, so concurrent validations share it.
+const std::map<std::string, LoadedSchema, std::less<>>& Schemas() {
+  static const auto* schemas = [] {
+    auto* out = new std::map<std::string, LoadedSchema, std::less<>>();
+    for (const auto& [file, text] : internal::EmbeddedSchemaFiles()) {
+      if (!absl::EndsWith(ToAbsl(file), ToAbsl(kSuffix))) continue;
+      std::string name(file.substr(0, file.size() - kSuffix.size()));
+      LoadedSchema& loaded = (*out)[name];
+      loaded.text = text;
+      try {
+        nlohmann::json doc = nlohmann::json::parse(text);
+        loaded.schema = std::make_unique<valijson::Schema>();
+        valijson::SchemaParser parser(valijson::SchemaParser::kDraft7);
+        valijson::adapters::NlohmannJsonAdapter adapter(doc);
+        parser.populateSchema(adapter, *loaded.schema);
+      } catch (const std::exception& e) {
+        loaded.schema.reset();
+        loaded.load_error = absl::StrCat("schema ", name, " does not load: ", e.what());
+      }
+    }
+    return out;
+  }();
+  return *schemas;
+}
+
+std::string EscapePointerToken(std::string_view token) {
+  return absl::StrReplaceAll(ToAbsl(token), {{"~", "~0"}, {"/", "~1"}});
+}
+
+// valijson's context is {"<root>", "[images]", "[3]", ...}; RFC 6901 pointer "/images/3".
+std::string PointerOf(const std::vector<std::string>& context) {
+  std::string pointer;
+  for (std::size_t i = 1; i < context.size(); ++i) {
+    std::string_view token = context[i];
+    if (token.size() >= 2 && token.front() == '[' && token.back() == ']') {
+      token = token.substr(1, token.size() - 2);
+    }
+    absl::StrAppend(&pointer, "/", EscapePointerToken(token));
+  }
+  return pointer;
+}
+
+// Returns the quoted name in "... 'NAME'." descriptions.
+std::optional<std::string> QuotedName(std::string_view description) {
+  std::size_t end = description.rfind('\'');
+  if (end == std::string_view::npos || end == 0) return std::nullopt;
+  std::size_t begin = description.rfind('\'', end - 1);
+  if (begin == std::string_view::npos) return std::nullopt;
+  return std::string(description.substr(begin + 1, end - begin - 1));
+}
+
+// Rewrites valijson's property-level errors so the pointer names the property itself.
+void Refine(std::string& pointer, std::string& description) {
+  if (absl::StartsWith(description, "Missing required property")) {
+    if (auto name = QuotedName(description)) {
+      absl::StrAppend(&pointer, "/", EscapePointerToken(*name));
+      description = "required property is missing";
+    }
+  } else if (absl::StrContains(description, "could not be validated using 'properties'")) {
+    if (auto name = QuotedName(description)) {
+      absl::StrAppend(&pointer, "/", EscapePointerToken(*name));
+      description = "unknown property (not in the schema; a typo?)";
+    }
+  }
+}
+
+}  // namespace
+
+std::vector<std::string_view> SchemaNames() {
+  std::vector<std::string_view> names;
+  for (const auto& [name, loaded] : Schemas()) names.push_back(name);
+  return names;
+}
+
+std::string_view SchemaText(std::string_view schema) {
+  auto it = Schemas().find(schema);
+  return it == Schemas().end() ? std::string_view() : it->second.text;
+}
+
+absl::Status ValidateAgainstSchema(std::string_view schema, const nlohmann::json& json) {
+  auto it = Schemas().find(schema);
+  if (it == Schemas().end())
+    return absl::NotFoundError(absl::StrCat("no schema '", ToAbsl(schema), "'"));
+  if (!it->second.schema) return absl::InternalError(it->second.load_error);
+
+  valijson::Validator validator(valijson::Validator::kStrongTypes);
+  valijson::ValidationResults results;
+  valijson::adapters::NlohmannJsonAdapter adapter(json);
+  if (validator.validate(*it->second.schema, adapter, &results)) return absl::OkStatus();
+
+  // Errors of a nested value come before the summaries of its parents ("Failed to validate
+  // item #3..."), so the first error that is not such a summary is the most specific one.
+  std::vector<valijson::ValidationResults::Error> errors;
+  valijson::ValidationResults::Error error;
+  while (results.popError(error)) errors.push_back(error);
+  const valijson::ValidationResults::Error* chosen = errors.empty() ? nullptr : &errors.front();
+  for (const auto& e : errors) {
+    if (!absl::StartsWith(e.description, "Failed to validate")) {
+      chosen = &e;
+      break;
+    }
+  }
+  std::string pointer = chosen ? PointerOf(chosen->context) : "";
+  std::string description = chosen ? chosen->description : "does not match the schema";
+  Refine(pointer, description);
+  std::string message = absl::StrCat(pointer.empty() ? "(document)" : pointer, ": ", description);
+  return WithField(absl::InvalidArgumentError(message), pointer);
+}
+
+absl::StatusOr<nlohmann::json> ParseJsonText(std::string_view text) {
+  try {
+    return nlohmann::json::parse(text);
+  } catch (const nlohmann::json::exception& e) {
+    // nlohmann's what() reads "[json.exception.parse_error.101] parse error at line 1, ...".
+    std::string what = e.what();
+    std::size_t bracket = what.find("] ");
+    if (bracket != std::string::npos) what = what.substr(bracket + 2);
+    return WithField(absl::InvalidArgumentError(absl::StrCat("malformed JSON: ", what)), "");
+  }
+}
+
+}  // namespace citymesh::api
