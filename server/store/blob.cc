@@ -1,0 +1,211 @@
+#include "server/store/blob.h"
+
+#include <fcntl.h>
+#include <openssl/rand.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
+#include <vector>
+
+#include "server/store/strings.h"
+
+namespace citymesh::server {
+namespace fs = std::filesystem;
+
+namespace {
+absl::Status Errno(std::string_view what, const fs::path& path) {
+  return absl::InternalError(Cat(what, " ", path.string(), ": ", std::strerror(errno)));
+}
+}  // namespace
+
+Sha256Hasher::Sha256Hasher() : ctx_(EVP_MD_CTX_new()) {
+  EVP_DigestInit_ex(ctx_, EVP_sha256(), nullptr);
+}
+Sha256Hasher::~Sha256Hasher() { EVP_MD_CTX_free(ctx_); }
+void Sha256Hasher::Update(const void* data, size_t size) { EVP_DigestUpdate(ctx_, data, size); }
+std::string Sha256Hasher::Hex() {
+  unsigned char digest[EVP_MAX_MD_SIZE];
+  unsigned int length = 0;
+  EVP_DigestFinal_ex(ctx_, digest, &length);
+  static const char* kHex = "0123456789abcdef";
+  std::string out;
+  for (unsigned int i = 0; i < length; ++i) {
+    out.push_back(kHex[digest[i] >> 4]);
+    out.push_back(kHex[digest[i] & 15]);
+  }
+  EVP_DigestInit_ex(ctx_, EVP_sha256(), nullptr);
+  return out;
+}
+
+std::string Sha256Hex(std::string_view data) {
+  Sha256Hasher hasher;
+  hasher.Update(data.data(), data.size());
+  return hasher.Hex();
+}
+
+absl::StatusOr<std::string> Sha256OfFile(const fs::path& path, int64_t length) {
+  int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) return Errno("opening", path);
+  Sha256Hasher hasher;
+  std::vector<char> buffer(1 << 20);
+  int64_t left = length < 0 ? INT64_MAX : length;
+  while (left > 0) {
+    ssize_t n = ::read(fd, buffer.data(), std::min<int64_t>(left, buffer.size()));
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      absl::Status status = Errno("reading", path);
+      ::close(fd);
+      return status;
+    }
+    if (n == 0) break;
+    hasher.Update(buffer.data(), n);
+    left -= n;
+  }
+  ::close(fd);
+  return hasher.Hex();
+}
+
+bool IsSha256Hex(std::string_view text) {
+  if (text.size() != 64) return false;
+  for (char c : text) {
+    if (!((c >= '0' && c <= '9') || (c >= 'a' && c <= 'f'))) return false;
+  }
+  return true;
+}
+
+std::string RandomHex(size_t bytes) {
+  std::vector<unsigned char> raw(bytes);
+  RAND_bytes(raw.data(), static_cast<int>(raw.size()));
+  static const char* kHex = "0123456789abcdef";
+  std::string out;
+  for (unsigned char b : raw) {
+    out.push_back(kHex[b >> 4]);
+    out.push_back(kHex[b & 15]);
+  }
+  return out;
+}
+
+absl::Status MakeDirs(const fs::path& dir) {
+  std::error_code ec;
+  fs::create_directories(dir, ec);
+  if (ec) return absl::InternalError(Cat("creating ", dir.string(), ": ", ec.message()));
+  return absl::OkStatus();
+}
+
+absl::Status FsyncPath(const fs::path& path) {
+  int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) return Errno("opening", path);
+  int rc = ::fsync(fd);
+  ::close(fd);
+  if (rc != 0) return Errno("fsync", path);
+  return absl::OkStatus();
+}
+
+absl::Status WriteFileAtomically(const fs::path& path, std::string_view data) {
+  if (absl::Status s = MakeDirs(path.parent_path()); !s.ok()) return s;
+  fs::path tmp = path;
+  tmp += ".tmp-" + RandomHex(6);
+  int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  if (fd < 0) return Errno("creating", tmp);
+  size_t done = 0;
+  while (done < data.size()) {
+    ssize_t n = ::write(fd, data.data() + done, data.size() - done);
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      absl::Status status = Errno("writing", tmp);
+      ::close(fd);
+      ::unlink(tmp.c_str());
+      return status;
+    }
+    done += n;
+  }
+  if (::fsync(fd) != 0) {
+    absl::Status status = Errno("fsync", tmp);
+    ::close(fd);
+    ::unlink(tmp.c_str());
+    return status;
+  }
+  ::close(fd);
+  if (::rename(tmp.c_str(), path.c_str()) != 0) {
+    absl::Status status = Errno("renaming onto", path);
+    ::unlink(tmp.c_str());
+    return status;
+  }
+  return FsyncPath(path.parent_path());
+}
+
+absl::Status DurableRename(const fs::path& from, const fs::path& to) {
+  if (absl::Status s = FsyncPath(from); !s.ok()) return s;
+  if (absl::Status s = MakeDirs(to.parent_path()); !s.ok()) return s;
+  if (::rename(from.c_str(), to.c_str()) != 0) return Errno("renaming onto", to);
+  if (absl::Status s = FsyncPath(to.parent_path()); !s.ok()) return s;
+  if (from.parent_path() != to.parent_path()) return FsyncPath(from.parent_path());
+  return absl::OkStatus();
+}
+
+absl::StatusOr<std::string> ReadFileToString(const fs::path& path) {
+  int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) return Errno("opening", path);
+  std::string out;
+  char buffer[65536];
+  for (;;) {
+    ssize_t n = ::read(fd, buffer, sizeof buffer);
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      absl::Status status = Errno("reading", path);
+      ::close(fd);
+      return status;
+    }
+    if (n == 0) break;
+    out.append(buffer, n);
+  }
+  ::close(fd);
+  return out;
+}
+
+int64_t FileSizeOrZero(const fs::path& path) {
+  std::error_code ec;
+  auto size = fs::file_size(path, ec);
+  return ec ? 0 : static_cast<int64_t>(size);
+}
+
+absl::Status CheckSafeRelativePath(std::string_view relative) {
+  if (relative.empty()) return absl::InvalidArgumentError("the path is empty");
+  if (relative.size() > 1024) return absl::InvalidArgumentError("the path is longer than 1024");
+  if (relative.front() == '/') {
+    return absl::InvalidArgumentError(Cat("'", relative, "' is an absolute path"));
+  }
+  for (char c : relative) {
+    if (c == '\0') return absl::InvalidArgumentError("the path contains a NUL byte");
+    if (c == '\\') return absl::InvalidArgumentError("the path contains a backslash");
+    if (static_cast<unsigned char>(c) < 0x20) {
+      return absl::InvalidArgumentError("the path contains a control character");
+    }
+  }
+  size_t start = 0;
+  while (start <= relative.size()) {
+    size_t end = relative.find('/', start);
+    if (end == std::string_view::npos) end = relative.size();
+    std::string_view segment = relative.substr(start, end - start);
+    if (segment.empty()) {
+      return absl::InvalidArgumentError(Cat("'", relative, "' has an empty segment"));
+    }
+    if (segment == "..") {
+      return absl::InvalidArgumentError(Cat("'", relative, "' climbs out with '..'"));
+    }
+    if (segment == ".") {
+      return absl::InvalidArgumentError(Cat("'", relative, "' has a '.' segment"));
+    }
+    start = end + 1;
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<fs::path> PathUnder(const fs::path& root, std::string_view relative) {
+  if (absl::Status s = CheckSafeRelativePath(relative); !s.ok()) return s;
+  return root / fs::path(std::string(relative));
+}
+
+}  // namespace citymesh::server

@@ -1,0 +1,99 @@
+// The blob store: files under the data directory. Everything is written to a temporary name,
+// fsynced and renamed (and the directory fsynced), so a file either exists whole under its final
+// name or not at all; the database row that points at a file is committed only afterwards.
+//
+// Layout under DATA_DIR:
+//   citymesh.db                         the SQLite store
+//   datasets/<id>/files/<path>          complete dataset files, at their manifest path
+//   datasets/<id>/parts/<hash>.part     partial uploads (hash = sha256 of the path)
+//   jobs/<id>/artifacts/<name>          artifacts, at their result-layout name
+//   jobs/<id>/staging/<task>/<hash>     outputs uploaded under a lease, before complete
+//   tmp/                                archives being received, scratch
+#pragma once
+
+#include <openssl/evp.h>
+
+#include <cstdint>
+#include <filesystem>
+#include <string>
+#include <string_view>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+
+namespace citymesh::server {
+
+// Incremental SHA-256 (OpenSSL EVP); Hex() finishes it.
+class Sha256Hasher {
+ public:
+  Sha256Hasher();
+  ~Sha256Hasher();
+  Sha256Hasher(const Sha256Hasher&) = delete;
+  Sha256Hasher& operator=(const Sha256Hasher&) = delete;
+  void Update(const void* data, size_t size);
+  std::string Hex();
+
+ private:
+  EVP_MD_CTX* ctx_;
+};
+
+std::string Sha256Hex(std::string_view data);
+// Hashes the first `length` bytes of a file (all of it when length < 0).
+absl::StatusOr<std::string> Sha256OfFile(const std::filesystem::path& path, int64_t length = -1);
+bool IsSha256Hex(std::string_view text);
+
+// Random lower-case hex of 2*bytes characters (OpenSSL RAND_bytes).
+std::string RandomHex(size_t bytes);
+
+absl::Status MakeDirs(const std::filesystem::path& dir);
+absl::Status FsyncPath(const std::filesystem::path& path);  // file or directory
+// Writes `data` to `path` atomically and durably (temp file, fsync, rename, fsync directory).
+absl::Status WriteFileAtomically(const std::filesystem::path& path, std::string_view data);
+// Renames `from` onto `to` (same file system), creating `to`'s directory, and fsyncs the
+// directories, after fsyncing `from`.
+absl::Status DurableRename(const std::filesystem::path& from, const std::filesystem::path& to);
+absl::StatusOr<std::string> ReadFileToString(const std::filesystem::path& path);
+// Size of a file, or 0 when it does not exist.
+int64_t FileSizeOrZero(const std::filesystem::path& path);
+
+// `relative` joined under `root`, after checking that it is a plain relative path (no absolute
+// path, no "..", ".", empty segment, backslash or NUL): the one gate through which client-chosen
+// names reach the file system.
+absl::StatusOr<std::filesystem::path> PathUnder(const std::filesystem::path& root,
+                                                std::string_view relative);
+// The checks of PathUnder alone; names the rule that `relative` breaks.
+absl::Status CheckSafeRelativePath(std::string_view relative);
+
+class BlobLayout {
+ public:
+  explicit BlobLayout(std::filesystem::path data_dir) : root_(std::move(data_dir)) {}
+  const std::filesystem::path& root() const { return root_; }
+  std::filesystem::path DatabasePath() const { return root_ / "citymesh.db"; }
+  std::filesystem::path DatasetDir(const std::string& dataset) const {
+    return root_ / "datasets" / dataset;
+  }
+  std::filesystem::path DatasetFilesDir(const std::string& dataset) const {
+    return DatasetDir(dataset) / "files";
+  }
+  // Callers pass a path that passed CheckSafeRelativePath.
+  std::filesystem::path DatasetFile(const std::string& dataset, const std::string& path) const {
+    return DatasetFilesDir(dataset) / path;
+  }
+  std::filesystem::path DatasetPart(const std::string& dataset, const std::string& path) const {
+    return DatasetDir(dataset) / "parts" / (Sha256Hex(path).substr(0, 32) + ".part");
+  }
+  std::filesystem::path JobDir(const std::string& job) const { return root_ / "jobs" / job; }
+  std::filesystem::path Artifact(const std::string& job, const std::string& name) const {
+    return JobDir(job) / "artifacts" / name;
+  }
+  std::filesystem::path Staging(const std::string& job, const std::string& task,
+                                const std::string& lease, const std::string& name) const {
+    return JobDir(job) / "staging" / task / (lease + "-" + Sha256Hex(name).substr(0, 32));
+  }
+  std::filesystem::path TmpDir() const { return root_ / "tmp"; }
+
+ private:
+  std::filesystem::path root_;
+};
+
+}  // namespace citymesh::server
