@@ -28,3 +28,9 @@ add_custom_command(OUTPUT ${_api_embedded}
   COMMENT "Embedding citymesh_api JSON Schemas"
   VERBATIM)
 target_sources(citymesh_api PRIVATE ${_api_embedded})
+
+add_citymesh_test(api block SOURCES block_test.cc DEPS citymesh_api)
+add_citymesh_test(api schemas SOURCES schemas_test.cc DEPS citymesh_api)
+add_citymesh_test(api problem SOURCES problem_test.cc DEPS citymesh_api)
+add_citymesh_test(api pipeline SOURCES pipeline_test.cc DEPS citymesh_api)
+add_citymesh_test(api sha256 SOURCES sha256_test.cc DEPS citymesh_api)

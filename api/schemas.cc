@@ -79,18 +79,21 @@ std::optional<std::string> QuotedName(std::string_view description) {
 }
 
 // Rewrites valijson's property-level errors so the pointer names the property itself.
-void Refine(std::string& pointer, std::string& description) {
+bool Refine(std::string& pointer, std::string& description) {
   if (absl::StartsWith(description, "Missing required property")) {
     if (auto name = QuotedName(description)) {
       absl::StrAppend(&pointer, "/", EscapePointerToken(*name));
       description = "required property is missing";
+      return true;
     }
   } else if (absl::StrContains(description, "could not be validated using 'properties'")) {
     if (auto name = QuotedName(description)) {
       absl::StrAppend(&pointer, "/", EscapePointerToken(*name));
       description = "unknown property (not in the schema; a typo?)";
+      return true;
     }
   }
+  return false;
 }
 
 }  // namespace
@@ -131,7 +134,16 @@ absl::Status ValidateAgainstSchema(std::string_view schema, const nlohmann::json
   }
   std::string pointer = chosen ? PointerOf(chosen->context) : "";
   std::string description = chosen ? chosen->description : "does not match the schema";
-  Refine(pointer, description);
+  bool refined = Refine(pointer, description);
+  if (!refined) {
+    // Show the offending value: "type" and "pattern" errors do not say what was found.
+    try {
+      std::string shown = json.at(nlohmann::json::json_pointer(pointer)).dump();
+      if (shown.size() > 80) shown = shown.substr(0, 77) + "...";
+      absl::StrAppend(&description, " (got ", shown, ")");
+    } catch (const nlohmann::json::exception&) {
+    }
+  }
   std::string message = absl::StrCat(pointer.empty() ? "(document)" : pointer, ": ", description);
   return WithField(absl::InvalidArgumentError(message), pointer);
 }

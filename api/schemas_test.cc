@@ -1,0 +1,132 @@
+#include "api/schemas.h"
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <thread>
+
+#include "api/problem.h"
+
+namespace citymesh::api {
+namespace {
+
+using nlohmann::json;
+using ::testing::HasSubstr;
+using ::testing::StartsWith;
+
+TEST(SchemasTest, AllSchemasAreEmbeddedDraft07) {
+  EXPECT_THAT(SchemaNames(), ::testing::UnorderedElementsAre("block", "job_request", "job_status",
+                                                             "problem", "report"));
+  for (std::string_view name : SchemaNames()) {
+    json schema = json::parse(SchemaText(name));
+    EXPECT_EQ(schema["$schema"], "http://json-schema.org/draft-07/schema#") << name;
+  }
+  EXPECT_EQ(SchemaText("nope"), "");
+  EXPECT_EQ(ValidateAgainstSchema("nope", json::object()).code(), absl::StatusCode::kNotFound);
+}
+
+TEST(SchemasTest, JobRequest) {
+  EXPECT_TRUE(ValidateAgainstSchema("job_request", {{"dataset", "ds1"}}).ok());
+  json full = json::parse(R"({"dataset": "ds1", "options": {"platforms": ["aerial", "mms"],
+      "stages": ["validate"], "testing": {"seconds": 0.5, "fail": false, "tasks": 3},
+      "future_option": 1}})");
+  EXPECT_TRUE(ValidateAgainstSchema("job_request", full).ok());
+  absl::Status s = ValidateAgainstSchema(
+      "job_request", json::parse(R"({"dataset": "d", "options": {"platforms": ["drone"]}})"));
+  EXPECT_EQ(FieldOf(s), "/options/platforms/0");
+  s = ValidateAgainstSchema("job_request", json::parse(R"({"options": {}})"));
+  EXPECT_EQ(FieldOf(s), "/dataset");
+  EXPECT_THAT(std::string(s.message()), StartsWith("/dataset: required"));
+  s = ValidateAgainstSchema("job_request", json::parse(R"({"dataset": "d", "datset": "d"})"));
+  EXPECT_EQ(FieldOf(s), "/datset");
+  s = ValidateAgainstSchema(
+      "job_request", json::parse(R"({"dataset": "d", "options": {"testing": {"tasks": 0}}})"));
+  EXPECT_EQ(FieldOf(s), "/options/testing/tasks");
+}
+
+TEST(SchemasTest, JobStatus) {
+  json status = json::parse(R"({
+    "jobID": "j1", "processID": "reconstruct", "dataset": "ds1", "type": "process",
+    "status": "running", "progress": 42.5, "message": "dense 3/10",
+    "created": "2026-12-13T03:00:00Z", "started": "2026-12-13T03:00:01.5Z", "finished": null,
+    "updated": "2026-12-13T03:01:00+00:00",
+    "stages": [{"name": "validate", "status": "successful", "progress": 100, "tasks": 1,
+                "tasks_done": 1, "attempts": 1, "message": null}],
+    "links": [{"href": "/jobs/j1", "rel": "self", "type": "application/json"}]})");
+  EXPECT_TRUE(ValidateAgainstSchema("job_status", status).ok())
+      << ValidateAgainstSchema("job_status", status);
+  json bad = status;
+  bad["stages"][0]["status"] = "done";
+  EXPECT_EQ(FieldOf(ValidateAgainstSchema("job_status", bad)), "/stages/0/status");
+  bad = status;
+  bad["progress"] = 101;
+  EXPECT_EQ(FieldOf(ValidateAgainstSchema("job_status", bad)), "/progress");
+  bad = status;
+  bad["created"] = "yesterday";
+  EXPECT_EQ(FieldOf(ValidateAgainstSchema("job_status", bad)), "/created");
+}
+
+TEST(SchemasTest, Problem) {
+  EXPECT_TRUE(
+      ValidateAgainstSchema("problem", json::parse(R"({"type": "urn:citymesh:problem:not-found",
+                      "title": "Not found", "status": 404, "detail": "x", "field": null})"))
+          .ok());
+  EXPECT_EQ(FieldOf(ValidateAgainstSchema(
+                "problem", json::parse(R"({"type": "about:blank", "title": "t", "status": 404})"))),
+            "/type");
+  EXPECT_EQ(FieldOf(ValidateAgainstSchema(
+                "problem", json::parse(R"({"type": "urn:citymesh:problem:x", "title": "t",
+                    "status": 200})"))),
+            "/status");
+}
+
+TEST(SchemasTest, ReportWithIssue8Keys) {
+  json report = json::parse(R"({
+    "format": "citymesh-report/1",
+    "sfm": {"images": {"aerial": {"total": 10, "registered": 10},
+                       "mms": {"total": 5, "registered": 4}},
+            "reprojection_rmse_px": 0.61, "check_points": {"count": 3, "rmse_m": 0.021},
+            "truth": {"backpack": {"center_rmse_m": 0.03, "rotation_rmse_deg": 0.05}}},
+    "mesh": {"regions": [{"name": "alley", "cmd": {"count": 1000, "mean_m": 0.04,
+                          "median_m": 0.03, "rmse_m": 0.05, "p90_m": 0.08}}]},
+    "stages": [{"name": "validate", "seconds": 0.4, "peak_rss_mb": 12.5}]})");
+  EXPECT_TRUE(ValidateAgainstSchema("report", report).ok());
+  EXPECT_TRUE(ValidateAgainstSchema("report", json::object()).ok());
+  report["mesh"]["regions"][0]["cmd"]["mean_m"] = -1;
+  EXPECT_EQ(FieldOf(ValidateAgainstSchema("report", report)), "/mesh/regions/0/cmd/mean_m");
+  report = json::parse(R"({"sfm": {"images": {"drone": {"total": 1}}}})");
+  EXPECT_EQ(FieldOf(ValidateAgainstSchema("report", report)), "/sfm/images/drone");
+}
+
+TEST(SchemasTest, PointerTokensAreEscaped) {
+  absl::Status s =
+      ValidateAgainstSchema("job_request", json::parse(R"({"dataset": "d", "a/b~c": 1})"));
+  EXPECT_EQ(FieldOf(s), "/a~1b~0c");
+}
+
+TEST(SchemasTest, ParseJsonText) {
+  EXPECT_TRUE(ParseJsonText("{\"a\": 1}").ok());
+  absl::StatusOr<json> bad = ParseJsonText("{\"a\": }");
+  ASSERT_FALSE(bad.ok());
+  EXPECT_THAT(std::string(bad.status().message()), HasSubstr("malformed JSON"));
+  EXPECT_FALSE(ParseJsonText("").ok());
+}
+
+TEST(SchemasTest, ConcurrentValidation) {
+  std::atomic<int> failures{0};
+  std::vector<std::thread> threads;
+  for (int t = 0; t < 4; ++t) {
+    threads.emplace_back([&] {
+      for (int i = 0; i < 200; ++i) {
+        if (!ValidateAgainstSchema("job_request", {{"dataset", "d"}}).ok()) ++failures;
+        if (ValidateAgainstSchema("job_request", {{"dataset", 1}}).ok()) ++failures;
+      }
+    });
+  }
+  for (auto& th : threads) th.join();
+  EXPECT_EQ(failures, 0);
+}
+
+}  // namespace
+}  // namespace citymesh::api
