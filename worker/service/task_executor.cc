@@ -1,0 +1,295 @@
+#include "worker/service/task_executor.h"
+
+#include <random>
+#include <thread>
+
+#include "absl/strings/str_cat.h"
+#include "api/sha256.h"
+#include "spdlog/spdlog.h"
+#include "worker/core/stage.h"
+#include "worker/core/task_dir.h"
+#include "worker/service/log.h"
+
+namespace citymesh::service {
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+
+namespace {
+
+std::string RandomSuffix() {
+  static thread_local std::mt19937_64 random(std::random_device{}());
+  return absl::StrCat(absl::Hex(random(), absl::kZeroPad16));
+}
+
+// Progress line from the stage: {"progress": f, "message": "..."}; nullopt for anything else.
+std::optional<std::pair<double, std::string>> ParseProgressLine(std::string_view line) {
+  if (line.empty() || line.front() != '{') return std::nullopt;
+  nlohmann::json json = nlohmann::json::parse(line, nullptr, false);
+  if (!json.is_object() || !json.contains("progress") || !json["progress"].is_number()) {
+    return std::nullopt;
+  }
+  std::string message;
+  if (json.contains("message") && json["message"].is_string()) message = json["message"];
+  return std::make_pair(std::clamp(json["progress"].get<double>(), 0.0, 1.0), message);
+}
+
+}  // namespace
+
+std::string_view OutcomeName(TaskOutcome outcome) {
+  switch (outcome) {
+    case TaskOutcome::kCompleted: return "completed";
+    case TaskOutcome::kFailed: return "failed";
+    case TaskOutcome::kCancelled: return "cancelled";
+    case TaskOutcome::kLeaseLost: return "lease_lost";
+    case TaskOutcome::kAbandoned: return "abandoned";
+  }
+  return "unknown";
+}
+
+std::string StageFailureMessage(const ChildExit& exit, std::string_view last_stderr_line,
+                                std::optional<uint64_t> memory_limit_bytes) {
+  if (!exit.signaled && exit.exit_code == core::kStageOutOfMemory && memory_limit_bytes) {
+    return absl::StrCat("stage exceeded memory limit of ", *memory_limit_bytes, " bytes");
+  }
+  std::string last(last_stderr_line);
+  if (exit.signaled) {
+    return last.empty() ? absl::StrCat("stage crashed: ", exit.Describe())
+                        : absl::StrCat("stage crashed: ", exit.Describe(), "; last log line: ", last);
+  }
+  return last.empty() ? absl::StrCat("stage failed with ", exit.Describe()) : last;
+}
+
+std::string TargetOfHref(std::string_view href) {
+  for (std::string_view scheme : {"http://", "https://"}) {
+    if (href.substr(0, scheme.size()) == scheme) {
+      size_t slash = href.find('/', scheme.size());
+      return slash == std::string_view::npos ? "/" : std::string(href.substr(slash));
+    }
+  }
+  return std::string(href);
+}
+
+template <typename Call>
+absl::Status TaskExecutor::WithRetries(std::string_view what, Call&& call) {
+  std::chrono::milliseconds delay = options_.retry_delay;
+  absl::Status status;
+  for (int attempt = 1; attempt <= options_.report_attempts; ++attempt) {
+    status = call();
+    if (status.ok() || !IsTransient(status)) return status;
+    LogEvent(spdlog::level::warn, "server unreachable, retrying",
+             {{"call", std::string(what)}, {"error", std::string(status.message())},
+              {"attempt", attempt}});
+    std::this_thread::sleep_for(delay);
+    delay = std::min(delay * 2, std::chrono::milliseconds(10'000));
+  }
+  return status;
+}
+
+TaskOutcome TaskExecutor::ReportFailure(const core::Task& task, std::string_view message,
+                                        bool retryable) {
+  LogEvent(spdlog::level::warn, "task failed",
+           {{"task", task.id}, {"stage", task.stage}, {"message", std::string(message)},
+            {"retryable", retryable}});
+  absl::Status status =
+      WithRetries("fail", [&] { return api_.Fail(task, message, retryable); });
+  if (status.code() == absl::StatusCode::kAborted) return TaskOutcome::kLeaseLost;
+  if (!status.ok()) {
+    LogEvent(spdlog::level::err, "could not report failure",
+             {{"task", task.id}, {"error", std::string(status.message())}});
+  }
+  return TaskOutcome::kFailed;
+}
+
+TaskOutcome TaskExecutor::Run(const core::Task& task) {
+  const Clock::time_point started = Clock::now();
+  LogEvent(spdlog::level::info, "task leased",
+           {{"task", task.id}, {"job", task.job_id}, {"stage", task.stage},
+            {"index", task.index}, {"attempt", task.attempt}, {"inputs", task.inputs.size()}});
+  const auto heartbeat_interval = std::chrono::milliseconds(
+      static_cast<int64_t>(std::max(0.05, task.heartbeat_interval_s) * 1000));
+  Clock::time_point last_heartbeat = Clock::now();
+
+  fs::path root = options_.scratch_dir /
+                  absl::StrCat("task-", core::CheckSafeRelativeName(task.id).ok() ? task.id : "x",
+                               "-", task.attempt, "-", RandomSuffix());
+  // Whatever happens below, the scratch directory goes away with this function.
+  struct Cleanup {
+    fs::path path;
+    bool keep;
+    ~Cleanup() {
+      std::error_code ignored;
+      if (!keep) fs::remove_all(path, ignored);
+    }
+  } cleanup{root, options_.keep_task_dirs};
+
+  absl::StatusOr<core::TaskDir> dir = core::TaskDir::Create(root);
+  if (!dir.ok()) return ReportFailure(task, MessageOf(dir.status()), true);
+
+  // Pending progress and log to send with the next heartbeat.
+  HeartbeatRequest pending;
+  auto send_heartbeat = [&]() -> HeartbeatAnswer {
+    last_heartbeat = Clock::now();
+    absl::StatusOr<HeartbeatAnswer> answer = api_.Heartbeat(task, pending);
+    if (!answer.ok()) {
+      // The server may be restarting; the stage goes on and the next heartbeat tries again.
+      LogEvent(spdlog::level::warn, "heartbeat failed",
+               {{"task", task.id}, {"error", std::string(answer.status().message())}});
+      if (pending.log.size() > options_.max_pending_log_lines) {
+        pending.log.erase(pending.log.begin(),
+                          pending.log.end() - static_cast<long>(options_.max_pending_log_lines));
+      }
+      return {};
+    }
+    pending.log.clear();
+    return *answer;
+  };
+
+  // 1. Inputs, each verified against its sha256.
+  for (size_t i = 0; i < task.inputs.size(); ++i) {
+    const core::TaskInput& input = task.inputs[i];
+    if (Abandoning()) return ReportFailure(task, "worker shutting down", true);
+    absl::StatusOr<fs::path> path = dir->InputPath(input.name);
+    if (!path.ok()) return ReportFailure(task, MessageOf(path.status()), false);
+    std::error_code error;
+    fs::create_directories(path->parent_path(), error);
+    absl::Status status;
+    for (int attempt = 1; attempt <= 2; ++attempt) {
+      core::TaskInput request = input;
+      request.href = TargetOfHref(input.href);
+      status = WithRetries("download", [&] { return api_.Download(task, request, *path); });
+      if (status.ok() && !input.sha256.empty()) {
+        absl::StatusOr<std::string> sha = api::Sha256File(*path);
+        if (!sha.ok()) {
+          status = sha.status();
+        } else if (*sha != input.sha256) {
+          status = absl::DataLossError(absl::StrCat("input ", input.name, ": sha256 ", *sha,
+                                                    " differs from the expected ", input.sha256));
+        }
+      }
+      if (status.ok() || status.code() != absl::StatusCode::kDataLoss) break;
+    }
+    if (status.code() == absl::StatusCode::kAborted) return TaskOutcome::kLeaseLost;
+    if (!status.ok()) return ReportFailure(task, MessageOf(status), true);
+    if (Clock::now() - last_heartbeat >= heartbeat_interval) {
+      pending.progress = 0;
+      pending.message = absl::StrCat("downloaded ", i + 1, "/", task.inputs.size(), " inputs");
+      HeartbeatAnswer answer = send_heartbeat();
+      if (answer.lease_lost) return TaskOutcome::kLeaseLost;
+      if (answer.cancel) return TaskOutcome::kCancelled;
+    }
+  }
+  if (absl::Status s = dir->WriteTask(task); !s.ok()) return ReportFailure(task, MessageOf(s), true);
+
+  // 2. The stage, supervised.
+  ChildSpec spec;
+  spec.argv = {options_.stage_executable.string(), "stage-exec", "--stage", task.stage,
+               "--task-dir", root.string()};
+  if (options_.enable_test_stages) spec.argv.push_back("--enable-test-stages");
+  spec.memory_limit_bytes = options_.memory_limit_bytes;
+  absl::StatusOr<std::unique_ptr<ChildProcess>> child = ChildProcess::Start(spec);
+  if (!child.ok()) return ReportFailure(task, MessageOf(child.status()), true);
+
+  std::string last_stderr_line;
+  auto on_stdout = [&](std::string_view line) {
+    if (auto progress = ParseProgressLine(line)) {
+      pending.progress = progress->first;
+      pending.message = progress->second;
+    } else if (!line.empty()) {
+      pending.log.emplace_back(line);  // stray stdout output is still worth seeing in the log
+    }
+  };
+  auto on_stderr = [&](std::string_view line) {
+    if (line.empty()) return;
+    last_stderr_line = line;
+    pending.log.emplace_back(line);
+    LogEvent(spdlog::level::info, "stage log", {{"task", task.id}, {"line", std::string(line)}});
+  };
+
+  std::optional<TaskOutcome> killed_for;
+  std::optional<Clock::time_point> exited_at;
+  while (true) {
+    auto until_heartbeat = std::chrono::duration_cast<std::chrono::milliseconds>(
+        last_heartbeat + heartbeat_interval - Clock::now());
+    auto wait = std::clamp(until_heartbeat, std::chrono::milliseconds(0),
+                           std::chrono::milliseconds(200));
+    bool open = (*child)->Pump(wait, on_stdout, on_stderr);
+    if (!exited_at && (*child)->TryWait()) exited_at = Clock::now();
+    if (!open) break;
+    // The stage ended but something it started still holds the pipes: end the group.
+    if (exited_at && Clock::now() - *exited_at > std::chrono::seconds(2)) (*child)->KillGroup();
+    if (!killed_for && Abandoning()) {
+      (*child)->KillGroup();
+      killed_for = TaskOutcome::kAbandoned;
+    }
+    if (!killed_for && Clock::now() - last_heartbeat >= heartbeat_interval) {
+      HeartbeatAnswer answer = send_heartbeat();
+      if (answer.lease_lost || answer.cancel) {
+        (*child)->KillGroup();
+        killed_for = answer.lease_lost ? TaskOutcome::kLeaseLost : TaskOutcome::kCancelled;
+        LogEvent(spdlog::level::info, answer.lease_lost ? "lease lost, stage killed"
+                                                        : "task cancelled, stage killed",
+                 {{"task", task.id}});
+      }
+    }
+  }
+  ChildExit exit = (*child)->Wait();
+  (*child)->KillGroup();  // nothing of the stage may outlive it
+  child->reset();
+  double seconds = std::chrono::duration<double>(Clock::now() - started).count();
+  LogEvent(spdlog::level::info, "stage ended",
+           {{"task", task.id}, {"stage", task.stage}, {"exit", exit.Describe()},
+            {"seconds", seconds}});
+
+  if (killed_for == TaskOutcome::kAbandoned) {
+    ReportFailure(task, "worker shutting down: stage stopped", true);
+    return TaskOutcome::kAbandoned;
+  }
+  if (killed_for) return *killed_for;
+  // The stage's last log lines (for validate: every problem found) go with one more heartbeat,
+  // so the job log has them whether the stage succeeded or not.
+  if (!pending.log.empty()) {
+    pending.message = exit.signaled || exit.exit_code != core::kStageOk ? "stage failed"
+                                                                        : "uploading outputs";
+    HeartbeatAnswer answer = send_heartbeat();
+    if (answer.lease_lost) return TaskOutcome::kLeaseLost;
+    if (answer.cancel) return TaskOutcome::kCancelled;
+  }
+  if (exit.signaled || exit.exit_code != core::kStageOk) {
+    bool retryable = exit.signaled || core::IsRetryableExitCode(exit.exit_code);
+    return ReportFailure(task,
+                         StageFailureMessage(exit, last_stderr_line, options_.memory_limit_bytes),
+                         retryable);
+  }
+
+  // 3. Outputs and completion.
+  absl::StatusOr<std::vector<std::string>> names = dir->ListOutputs();
+  if (!names.ok()) return ReportFailure(task, MessageOf(names.status()), true);
+  std::vector<OutputFile> outputs;
+  for (const std::string& name : *names) {
+    fs::path path = dir->outputs_dir() / name;
+    absl::StatusOr<std::string> sha = api::Sha256File(path);
+    if (!sha.ok()) return ReportFailure(task, MessageOf(sha.status()), true);
+    OutputFile output{name, *sha, static_cast<int64_t>(fs::file_size(path))};
+    absl::Status status = WithRetries("upload", [&] { return api_.Upload(task, output, path); });
+    if (status.code() == absl::StatusCode::kAborted) return TaskOutcome::kLeaseLost;
+    if (!status.ok()) return ReportFailure(task, MessageOf(status), true);
+    outputs.push_back(std::move(output));
+    if (Clock::now() - last_heartbeat >= heartbeat_interval) {
+      HeartbeatAnswer answer = send_heartbeat();
+      if (answer.lease_lost) return TaskOutcome::kLeaseLost;
+      if (answer.cancel) return TaskOutcome::kCancelled;
+    }
+  }
+  absl::StatusOr<nlohmann::json> summary = dir->ReadSummary();
+  if (!summary.ok()) return ReportFailure(task, MessageOf(summary.status()), true);
+  absl::Status status =
+      WithRetries("complete", [&] { return api_.Complete(task, *summary, outputs); });
+  if (status.code() == absl::StatusCode::kAborted) return TaskOutcome::kLeaseLost;
+  if (!status.ok()) return ReportFailure(task, MessageOf(status), true);
+  LogEvent(spdlog::level::info, "task completed",
+           {{"task", task.id}, {"stage", task.stage}, {"outputs", outputs.size()},
+            {"seconds", std::chrono::duration<double>(Clock::now() - started).count()}});
+  return TaskOutcome::kCompleted;
+}
+
+}  // namespace citymesh::service

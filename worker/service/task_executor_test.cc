@@ -1,0 +1,254 @@
+// Runs real `citymesh-worker stage-exec` children (testing_sleep, validate) under the executor,
+// against an in-process fake of the worker endpoints.
+#include "worker/service/task_executor.h"
+
+#include <unistd.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <map>
+#include <mutex>
+
+#include "api/sha256.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "worker/core/task_dir.h"
+
+namespace citymesh::service {
+namespace {
+namespace fs = std::filesystem;
+using ::testing::Contains;
+using ::testing::HasSubstr;
+using ::testing::IsEmpty;
+
+class FakeWorkerApi : public WorkerApi {
+ public:
+  absl::StatusOr<std::optional<core::Task>> Lease(const LeaseRequest&) override {
+    return std::nullopt;
+  }
+  absl::StatusOr<HeartbeatAnswer> Heartbeat(const core::Task&,
+                                            const HeartbeatRequest& request) override {
+    std::lock_guard lock(mutex);
+    ++heartbeats;
+    if (heartbeats <= unreachable_heartbeats) return absl::UnavailableError("connection refused");
+    progress.push_back(request.progress);
+    for (const std::string& line : request.log) log.push_back(line);
+    HeartbeatAnswer answer;
+    answer.cancel = cancel_after > 0 && heartbeats >= cancel_after;
+    answer.lease_lost = lose_after > 0 && heartbeats >= lose_after;
+    return answer;
+  }
+  absl::Status Download(const core::Task&, const core::TaskInput& input,
+                        const fs::path& destination) override {
+    if (download_failures-- > 0) return absl::UnavailableError("connection reset");
+    auto it = inputs.find(input.href);
+    if (it == inputs.end()) return absl::NotFoundError("no such input");
+    return core::WriteFileAtomically(destination, it->second);
+  }
+  absl::Status Upload(const core::Task&, const OutputFile& output, const fs::path& source) override {
+    absl::StatusOr<std::string> bytes = core::ReadFileToString(source);
+    if (!bytes.ok()) return bytes.status();
+    if (api::Sha256Hex(*bytes) != output.sha256) return absl::InternalError("sha mismatch");
+    uploaded[output.name] = *bytes;
+    return absl::OkStatus();
+  }
+  absl::Status Complete(const core::Task&, const nlohmann::json& s,
+                        const std::vector<OutputFile>& outputs) override {
+    completed = true;
+    summary = s;
+    completed_outputs = outputs;
+    return absl::OkStatus();
+  }
+  absl::Status Fail(const core::Task&, std::string_view message, bool retryable) override {
+    failed = true;
+    fail_message = message;
+    fail_retryable = retryable;
+    return absl::OkStatus();
+  }
+
+  std::mutex mutex;
+  std::map<std::string, std::string> inputs;  // href → bytes
+  int download_failures = 0;
+  int heartbeats = 0, unreachable_heartbeats = 0, cancel_after = 0, lose_after = 0;
+  std::vector<double> progress;
+  std::vector<std::string> log;
+  std::map<std::string, std::string> uploaded;
+  bool completed = false, failed = false, fail_retryable = false;
+  std::string fail_message;
+  nlohmann::json summary;
+  std::vector<OutputFile> completed_outputs;
+};
+
+class TaskExecutorTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    // The scratch directory is set first: TearDown removes it, and it must never be the default
+    // (the system temporary directory itself).
+    options_.scratch_dir = fs::temp_directory_path() /
+                           ("citymesh_executor_test_" + std::to_string(::getpid()) + "_" +
+                            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(options_.scratch_dir);
+    fs::create_directories(options_.scratch_dir);
+    const char* bin = std::getenv("CITYMESH_BIN_DIR");
+    ASSERT_NE(bin, nullptr) << "run through ctest (CITYMESH_BIN_DIR)";
+    options_.stage_executable = fs::path(bin) / "citymesh-worker";
+    ASSERT_TRUE(fs::exists(options_.stage_executable)) << options_.stage_executable;
+    options_.enable_test_stages = true;
+    options_.retry_delay = std::chrono::milliseconds(10);
+    task_.id = "task-1";
+    task_.job_id = "job-1";
+    task_.stage = "testing_sleep";
+    task_.lease_id = "lease-1";
+    task_.heartbeat_interval_s = 0.1;
+    AddInput("dataset/block.json", "{}");
+  }
+  void TearDown() override {
+    if (options_.scratch_dir.filename().string().starts_with("citymesh_executor_test_")) {
+      fs::remove_all(options_.scratch_dir);
+    }
+  }
+
+  void AddInput(const std::string& name, const std::string& bytes, bool with_sha = true) {
+    std::string href = "/v1/worker/tasks/task-1/inputs/" + name;
+    api_.inputs[href] = bytes;
+    task_.inputs.push_back({name, href, with_sha ? api::Sha256Hex(bytes) : "", 
+                            static_cast<int64_t>(bytes.size())});
+  }
+  TaskOutcome Run() {
+    TaskExecutor executor(api_, options_, &abandon_);
+    return executor.Run(task_);
+  }
+  bool ScratchIsEmpty() { return fs::is_empty(options_.scratch_dir); }
+
+  FakeWorkerApi api_;
+  ExecutorOptions options_;
+  core::Task task_;
+  std::atomic<bool> abandon_{false};
+};
+
+TEST_F(TaskExecutorTest, RunsStageUploadsOutputsAndCompletes) {
+  task_.options = {{"testing", {{"seconds", 0.6}}}};
+  api_.download_failures = 1;  // one dropped connection while downloading is retried
+  EXPECT_EQ(Run(), TaskOutcome::kCompleted);
+  EXPECT_TRUE(api_.completed);
+  EXPECT_EQ(api_.summary["stage"], "testing_sleep");
+  ASSERT_EQ(api_.completed_outputs.size(), 1u);
+  EXPECT_EQ(api_.completed_outputs[0].name, "testing/sleep-0.json");
+  EXPECT_TRUE(api_.uploaded.count("testing/sleep-0.json"));
+  // Heartbeats carried the stage's progress as it went.
+  ASSERT_GE(api_.progress.size(), 3u);
+  EXPECT_GT(*std::max_element(api_.progress.begin(), api_.progress.end()), 0.3);
+  EXPECT_TRUE(ScratchIsEmpty());
+}
+
+TEST_F(TaskExecutorTest, HeartbeatFailuresDoNotStopTheStage) {
+  task_.options = {{"testing", {{"seconds", 0.5}}}};
+  api_.unreachable_heartbeats = 3;
+  EXPECT_EQ(Run(), TaskOutcome::kCompleted);
+}
+
+TEST_F(TaskExecutorTest, InputWithWrongSha256FailsRetryably) {
+  api_.inputs[task_.inputs[0].href] = "tampered";
+  EXPECT_EQ(Run(), TaskOutcome::kFailed);
+  EXPECT_TRUE(api_.fail_retryable);
+  EXPECT_THAT(api_.fail_message, HasSubstr("input dataset/block.json: sha256"));
+  EXPECT_TRUE(ScratchIsEmpty());
+}
+
+TEST_F(TaskExecutorTest, UnsafeInputNameIsRefused) {
+  task_.inputs[0].name = "../../etc/passwd";
+  EXPECT_EQ(Run(), TaskOutcome::kFailed);
+  EXPECT_THAT(api_.fail_message, HasSubstr("unsafe name"));
+}
+
+TEST_F(TaskExecutorTest, StageFailureSendsItsLastLogLine) {
+  task_.options = {{"testing", {{"seconds", 0}, {"fail", "asked to fail"}}}};
+  EXPECT_EQ(Run(), TaskOutcome::kFailed);
+  EXPECT_EQ(api_.fail_message, "asked to fail");
+  EXPECT_TRUE(api_.fail_retryable);
+  EXPECT_THAT(api_.log, Contains("asked to fail"));
+}
+
+TEST_F(TaskExecutorTest, DataErrorIsNotRetryable) {
+  task_.options = {{"testing", {{"seconds", 0}, {"fail", "bad data"}, {"fail_data_error", true}}}};
+  EXPECT_EQ(Run(), TaskOutcome::kFailed);
+  EXPECT_FALSE(api_.fail_retryable);
+}
+
+TEST_F(TaskExecutorTest, CrashIsRetryable) {
+  task_.options = {{"testing", {{"seconds", 0}, {"crash", true}}}};
+  EXPECT_EQ(Run(), TaskOutcome::kFailed);
+  EXPECT_TRUE(api_.fail_retryable);
+  EXPECT_THAT(api_.fail_message, HasSubstr("stage crashed: signal 6"));
+}
+
+TEST_F(TaskExecutorTest, MemoryLimitIsNamed) {
+  options_.memory_limit_bytes = 1ull << 30;
+  task_.options = {{"testing", {{"seconds", 0}, {"memory_mb", 2048}}}};
+  EXPECT_EQ(Run(), TaskOutcome::kFailed);
+  EXPECT_EQ(api_.fail_message, "stage exceeded memory limit of 1073741824 bytes");
+  EXPECT_TRUE(api_.fail_retryable);
+}
+
+TEST_F(TaskExecutorTest, CancelKillsTheStage) {
+  task_.options = {{"testing", {{"seconds", 60}}}};
+  api_.cancel_after = 2;
+  const auto start = std::chrono::steady_clock::now();
+  EXPECT_EQ(Run(), TaskOutcome::kCancelled);
+  EXPECT_LT(std::chrono::steady_clock::now() - start, std::chrono::seconds(10));
+  EXPECT_FALSE(api_.completed);
+  EXPECT_FALSE(api_.failed);
+  EXPECT_TRUE(ScratchIsEmpty());
+}
+
+TEST_F(TaskExecutorTest, LostLeaseKillsTheStageAndReportsNothing) {
+  task_.options = {{"testing", {{"seconds", 60}}}};
+  api_.lose_after = 2;
+  EXPECT_EQ(Run(), TaskOutcome::kLeaseLost);
+  EXPECT_FALSE(api_.completed);
+  EXPECT_FALSE(api_.failed);
+}
+
+TEST_F(TaskExecutorTest, AbandonHandsTheTaskBack) {
+  task_.options = {{"testing", {{"seconds", 60}}}};
+  std::thread trigger([&] {
+    std::this_thread::sleep_for(std::chrono::milliseconds(500));
+    abandon_ = true;
+  });
+  EXPECT_EQ(Run(), TaskOutcome::kAbandoned);
+  trigger.join();
+  EXPECT_TRUE(api_.failed);
+  EXPECT_TRUE(api_.fail_retryable);
+  EXPECT_THAT(api_.fail_message, HasSubstr("shutting down"));
+}
+
+TEST_F(TaskExecutorTest, ValidateOfABadManifestNamesTheField) {
+  task_.stage = "validate";
+  task_.inputs.clear();
+  AddInput("dataset/block.json", R"({"format": "citymesh-block/1", "name": "x"})");
+  EXPECT_EQ(Run(), TaskOutcome::kFailed);
+  EXPECT_FALSE(api_.fail_retryable);
+  EXPECT_THAT(api_.fail_message, ::testing::Not(IsEmpty()));
+  EXPECT_THAT(api_.log, Contains(HasSubstr("error: ")));
+}
+
+TEST(StageFailureMessage, DescribesEachEnding) {
+  ChildExit oom{.signaled = false, .exit_code = 3};
+  EXPECT_EQ(StageFailureMessage(oom, "whatever", 1000), "stage exceeded memory limit of 1000 bytes");
+  ChildExit plain{.signaled = false, .exit_code = 1};
+  EXPECT_EQ(StageFailureMessage(plain, "", std::nullopt), "stage failed with exit code 1");
+  EXPECT_EQ(StageFailureMessage(plain, "disk full", std::nullopt), "disk full");
+}
+
+TEST(TargetOfHref, AcceptsPathsAndAbsoluteUrls) {
+  EXPECT_EQ(TargetOfHref("/v1/worker/tasks/1/inputs/a"), "/v1/worker/tasks/1/inputs/a");
+  EXPECT_EQ(TargetOfHref("http://127.0.0.1:80/v1/x?y=1"), "/v1/x?y=1");
+}
+
+TEST(EncodePathSegments, KeepsSlashesEscapesTheRest) {
+  EXPECT_EQ(EncodePathSegments("sfm/cameras.txt"), "sfm/cameras.txt");
+  EXPECT_EQ(EncodePathSegments("a b/c?d"), "a%20b/c%3Fd");
+}
+
+}  // namespace
+}  // namespace citymesh::service
