@@ -10,6 +10,7 @@
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
+#include <limits>
 #include <optional>
 #include <system_error>
 
@@ -335,7 +336,9 @@ struct HttpClient::Impl {
   Attempt ReadStreamingResponse(std::chrono::milliseconds timeout, Sink&& sink) {
     Attempt a;
     http::response_parser<http::buffer_body> parser;
-    parser.body_limit(boost::none);
+    // Streamed bodies go to disk or a callback, so their size is not bounded here (Beast 1.74
+    // takes boost::none as a limit of 0).
+    parser.body_limit(std::numeric_limits<std::uint64_t>::max());
     a.ec = Run(options.io_timeout, [&](auto handler) {
       http::async_read_header(*stream, buffer, parser, std::move(handler));
     });
@@ -353,8 +356,10 @@ struct HttpClient::Impl {
     while (!parser.is_done()) {
       parser.get().body().data = chunk.data();
       parser.get().body().size = chunk.size();
+      // read_some, not read: read would wait until the chunk buffer is full, holding back
+      // events that have already arrived.
       a.ec = Run(timeout, [&](auto handler) {
-        http::async_read(*stream, buffer, parser, std::move(handler));
+        http::async_read_some(*stream, buffer, parser, std::move(handler));
       });
       if (a.ec == http::error::need_buffer) a.ec = {};
       if (a.ec) {
