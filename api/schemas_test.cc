@@ -4,6 +4,8 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <filesystem>
+#include <fstream>
 #include <thread>
 
 #include "api/problem.h"
@@ -111,6 +113,30 @@ TEST(SchemasTest, ParseJsonText) {
   ASSERT_FALSE(bad.ok());
   EXPECT_THAT(std::string(bad.status().message()), HasSubstr("malformed JSON"));
   EXPECT_FALSE(ParseJsonText("").ok());
+}
+
+// The same files are checked with ajv --spec=draft7 (ctest api/schemas_ajv_instances), so the
+// two validators are shown to agree on them.
+TEST(SchemasTest, TestdataAgreesWithAjv) {
+  int valid = 0, invalid = 0;
+  for (const auto& entry : std::filesystem::directory_iterator(
+           std::filesystem::path(CITYMESH_SOURCE_DIR) / "api/testdata")) {
+    std::string name = entry.path().filename().string();
+    if (!name.starts_with("block_")) continue;
+    std::ifstream in(entry.path());
+    json j = json::parse(in);
+    absl::Status s = ValidateAgainstSchema("block", j);
+    if (name.starts_with("block_valid")) {
+      EXPECT_TRUE(s.ok()) << name << ": " << s;
+      ++valid;
+    } else {
+      EXPECT_FALSE(s.ok()) << name;
+      EXPECT_FALSE(FieldOf(s).empty()) << name << ": " << s;
+      ++invalid;
+    }
+  }
+  EXPECT_GE(valid, 2);
+  EXPECT_GE(invalid, 9);
 }
 
 TEST(SchemasTest, ConcurrentValidation) {

@@ -1,0 +1,1403 @@
+openapi: 3.1.0
+info:
+  title: citymesh reconstruction service
+  version: 0.1.0
+  summary: Survey blocks in, georeferenced textured 3D city meshes out.
+  description: |
+    REST API of `citymesh-server` (see api/README.md for the contract in prose). Users upload a
+    survey block (manifest + files, resumable), start a reconstruction job after OGC API -
+    Processes, follow its progress and download the artifacts. Workers lease tasks through the
+    `/v1/worker` endpoints.
+
+    Conventions: JSON bodies are `application/json`; every error is
+    `application/problem+json` (RFC 9457) with a stable `type`
+    (`urn:citymesh:problem:<slug>`) and `field`, the JSON pointer or file path at fault.
+    Lists are paged with `limit` (default 50, max 500) and `offset`.
+
+    The request and response schemas of the block manifest, job request, job status, problem
+    and report are the JSON Schema files in `api/schemas/` (draft-07), which the server itself
+    validates against.
+  license:
+    name: Proprietary (citymesh project)
+    identifier: LicenseRef-citymesh
+  contact:
+    name: citymesh maintainers
+    url: https://citymesh.invalid/
+servers:
+  - url: http://127.0.0.1:8080
+    description: a local citymesh-server (the port is in DATA_DIR/server.json)
+security:
+  - userToken: []
+tags:
+  - name: datasets
+    description: Survey blocks and their files (resumable uploads).
+  - name: processes
+    description: OGC API - Processes process list and description.
+  - name: jobs
+    description: Reconstruction jobs, their progress, events, logs and artifacts.
+  - name: worker
+    description: Task leases for citymesh-worker (worker tokens only).
+  - name: operations
+    description: Health and metrics.
+
+paths:
+  /v1/datasets:
+    post:
+      tags: [datasets]
+      operationId: createDataset
+      summary: Create a dataset from a block manifest
+      description: |
+        The body is the block manifest (`block.schema.json`). It is validated against the schema
+        and cross-checked (unknown sensor, duplicate image, rotation, paths...); the manifest is
+        stored as the dataset file `block.json`. The answer lists every file still to upload.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/Block'
+      responses:
+        '201':
+          description: Dataset created; upload its files next.
+          headers:
+            Location:
+              $ref: '#/components/headers/Location'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Dataset'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '413':
+          $ref: '#/components/responses/TooLarge'
+    get:
+      tags: [datasets]
+      operationId: listDatasets
+      summary: List the tenant's datasets
+      parameters:
+        - $ref: '#/components/parameters/limit'
+        - $ref: '#/components/parameters/offset'
+      responses:
+        '200':
+          description: One page of datasets, newest first.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/DatasetList'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+
+  /v1/datasets/{datasetId}:
+    parameters:
+      - $ref: '#/components/parameters/datasetId'
+    get:
+      tags: [datasets]
+      operationId: getDataset
+      summary: One dataset with the upload state of every file
+      responses:
+        '200':
+          description: The dataset.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Dataset'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+    delete:
+      tags: [datasets]
+      operationId: deleteDataset
+      summary: Delete a dataset and its files
+      responses:
+        '204':
+          description: Deleted.
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '409':
+          $ref: '#/components/responses/Conflict'
+
+  /v1/datasets/{datasetId}/manifest:
+    parameters:
+      - $ref: '#/components/parameters/datasetId'
+    get:
+      tags: [datasets]
+      operationId: getDatasetManifest
+      summary: The dataset's block.json
+      responses:
+        '200':
+          description: The manifest as stored.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Block'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+
+  /v1/datasets/{datasetId}/files/{path}:
+    parameters:
+      - $ref: '#/components/parameters/datasetId'
+      - $ref: '#/components/parameters/filePath'
+    put:
+      tags: [datasets]
+      operationId: putDatasetFile
+      summary: Upload a file of the dataset, whole or in chunks
+      description: |
+        Streams the body to disk. With `Content-Range: bytes START-END/TOTAL` the body is one
+        chunk: a chunk starting beyond the stored offset answers 409 with `stored_bytes`; a
+        chunk (partly) below it skips what is stored already (idempotent resend). When the file
+        is complete its sha256 is checked against the manifest and `X-Content-SHA256`
+        (mismatch: 422, the stored part is discarded). Re-sending a finished file is a no-op.
+      parameters:
+        - name: Content-Range
+          in: header
+          required: false
+          description: '`bytes START-END/TOTAL` (END inclusive) for a chunk.'
+          schema:
+            type: string
+            pattern: '^bytes [0-9]+-[0-9]+/([0-9]+|\*)$'
+        - name: X-Content-SHA256
+          in: header
+          required: false
+          description: Hex SHA-256 of the whole file; must agree with the manifest when both give one.
+          schema:
+            type: string
+            pattern: '^[0-9a-fA-F]{64}$'
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema:
+              type: string
+              format: binary
+      responses:
+        '200':
+          description: Chunk or file stored (or the file was already complete).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/FileState'
+        '201':
+          description: Stored.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/FileState'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '409':
+          $ref: '#/components/responses/Conflict'
+        '413':
+          $ref: '#/components/responses/TooLarge'
+        '422':
+          $ref: '#/components/responses/Unprocessable'
+    head:
+      tags: [datasets]
+      operationId: headDatasetFile
+      summary: How many bytes of the file are stored
+      responses:
+        '200':
+          description: Upload state in headers; no body.
+          headers:
+            Upload-Offset:
+              description: Bytes stored so far; resume the upload from here.
+              schema:
+                type: integer
+                minimum: 0
+            X-Upload-Complete:
+              description: Whether the file is complete and verified.
+              schema:
+                type: string
+                enum: ['true', 'false']
+        '401':
+          description: Missing or invalid token (no body for HEAD).
+        '404':
+          description: No such dataset or file (no body for HEAD).
+
+  /v1/datasets/{datasetId}/archive:
+    parameters:
+      - $ref: '#/components/parameters/datasetId'
+    post:
+      tags: [datasets]
+      operationId: postDatasetArchive
+      summary: Upload the block folder as one .tar, .tar.gz or .zip
+      description: |
+        Entries that are expected files of the manifest are stored; absolute paths, `..`,
+        links and device files answer 400 naming the entry, and nothing of that archive is kept.
+      requestBody:
+        required: true
+        content:
+          application/x-tar:
+            schema:
+              type: string
+              format: binary
+          application/gzip:
+            schema:
+              type: string
+              format: binary
+          application/zip:
+            schema:
+              type: string
+              format: binary
+          application/octet-stream:
+            schema:
+              type: string
+              format: binary
+      responses:
+        '200':
+          description: Files stored; the dataset with the new upload state.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Dataset'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '409':
+          $ref: '#/components/responses/Conflict'
+        '413':
+          $ref: '#/components/responses/TooLarge'
+        '422':
+          $ref: '#/components/responses/Unprocessable'
+
+  /v1/datasets/{datasetId}/commit:
+    parameters:
+      - $ref: '#/components/parameters/datasetId'
+    post:
+      tags: [datasets]
+      operationId: commitDataset
+      summary: Check completeness and mark the dataset ready
+      responses:
+        '200':
+          description: Every file is stored and verified; status is `ready`.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Dataset'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '409':
+          $ref: '#/components/responses/Conflict'
+
+  /processes:
+    get:
+      tags: [processes]
+      operationId: listProcesses
+      summary: OGC API - Processes process list
+      responses:
+        '200':
+          description: The processes this server runs.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ProcessList'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+
+  /processes/{processId}:
+    parameters:
+      - $ref: '#/components/parameters/processId'
+    get:
+      tags: [processes]
+      operationId: describeProcess
+      summary: OGC API - Processes process description
+      responses:
+        '200':
+          description: The process, its inputs (dataset, options) and outputs.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ProcessDescription'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '404':
+          $ref: '#/components/responses/NotFound'
+
+  /processes/{processId}/execution:
+    parameters:
+      - $ref: '#/components/parameters/processId'
+    post:
+      tags: [processes, jobs]
+      operationId: executeProcess
+      summary: Start a reconstruction job
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/JobRequest'
+      responses:
+        '201':
+          description: Job accepted.
+          headers:
+            Location:
+              $ref: '#/components/headers/Location'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobStatus'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '409':
+          $ref: '#/components/responses/Conflict'
+
+  /jobs:
+    get:
+      tags: [jobs]
+      operationId: listJobs
+      summary: List the tenant's jobs
+      parameters:
+        - $ref: '#/components/parameters/limit'
+        - $ref: '#/components/parameters/offset'
+        - name: status
+          in: query
+          required: false
+          description: Only jobs with this status.
+          schema:
+            type: string
+            enum: [accepted, running, successful, failed, dismissed]
+      responses:
+        '200':
+          description: One page of job statuses, newest first.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobList'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+
+  /jobs/{jobId}:
+    parameters:
+      - $ref: '#/components/parameters/jobId'
+    get:
+      tags: [jobs]
+      operationId: getJob
+      summary: Job status with per-stage progress
+      responses:
+        '200':
+          description: The job status.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobStatus'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+    delete:
+      tags: [jobs]
+      operationId: dismissJob
+      summary: Cancel (dismiss) a job
+      description: A running job becomes `dismissed`; its workers are told on their next heartbeat.
+      responses:
+        '200':
+          description: The job status after dismissal.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobStatus'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '409':
+          $ref: '#/components/responses/Conflict'
+
+  /jobs/{jobId}/results:
+    parameters:
+      - $ref: '#/components/parameters/jobId'
+    get:
+      tags: [jobs]
+      operationId: getJobResults
+      summary: Links to every artifact of the job
+      responses:
+        '200':
+          description: The artifacts produced so far.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Results'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '409':
+          $ref: '#/components/responses/Conflict'
+
+  /jobs/{jobId}/restart:
+    parameters:
+      - $ref: '#/components/parameters/jobId'
+    post:
+      tags: [jobs]
+      operationId: restartJob
+      summary: Re-run a stage and everything after it
+      description: Artifacts of the stages before `from` are reused.
+      parameters:
+        - name: from
+          in: query
+          required: true
+          description: Name of the first stage to re-run (api/pipeline.h).
+          schema:
+            type: string
+            pattern: '^[a-z][a-z0-9_]*$'
+      responses:
+        '200':
+          description: The job restarted in place.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobStatus'
+        '201':
+          description: The restarted job.
+          headers:
+            Location:
+              $ref: '#/components/headers/Location'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobStatus'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '409':
+          $ref: '#/components/responses/Conflict'
+
+  /jobs/{jobId}/events:
+    parameters:
+      - $ref: '#/components/parameters/jobId'
+    get:
+      tags: [jobs]
+      operationId: streamJobEvents
+      summary: Server-Sent Events of the job's status and log
+      description: |
+        `event: status` with the job status JSON (`job_status.schema.json`) whenever it changes,
+        `event: log` with one log line. The stream ends when the job has finished.
+      responses:
+        '200':
+          description: An event stream.
+          content:
+            text/event-stream:
+              schema:
+                type: string
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+
+  /jobs/{jobId}/log:
+    parameters:
+      - $ref: '#/components/parameters/jobId'
+    get:
+      tags: [jobs]
+      operationId: getJobLog
+      summary: The job's log
+      responses:
+        '200':
+          description: Log lines.
+          content:
+            text/plain:
+              schema:
+                type: string
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+
+  /jobs/{jobId}/artifacts/{name}:
+    parameters:
+      - $ref: '#/components/parameters/jobId'
+      - $ref: '#/components/parameters/artifactName'
+    get:
+      tags: [jobs]
+      operationId: getArtifact
+      summary: An artifact's bytes (Range, ETag, CORS)
+      security:
+        - userToken: []
+      parameters:
+        - name: Range
+          in: header
+          required: false
+          description: '`bytes=START-END`, one range.'
+          schema:
+            type: string
+      responses:
+        '200':
+          description: The artifact; media type by extension.
+          headers:
+            ETag:
+              $ref: '#/components/headers/ETag'
+            Access-Control-Allow-Origin:
+              $ref: '#/components/headers/AccessControlAllowOrigin'
+          content:
+            model/gltf-binary:
+              schema:
+                type: string
+                format: binary
+            application/json:
+              schema:
+                description: JSON artifacts (report.json validates against report.schema.json).
+            text/html:
+              schema:
+                type: string
+            text/plain:
+              schema:
+                type: string
+            application/octet-stream:
+              schema:
+                type: string
+                format: binary
+        '206':
+          description: The requested range.
+          headers:
+            Content-Range:
+              description: '`bytes START-END/TOTAL`.'
+              schema:
+                type: string
+            ETag:
+              $ref: '#/components/headers/ETag'
+            Access-Control-Allow-Origin:
+              $ref: '#/components/headers/AccessControlAllowOrigin'
+          content:
+            application/octet-stream:
+              schema:
+                type: string
+                format: binary
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '416':
+          $ref: '#/components/responses/RangeNotSatisfiable'
+
+  /health:
+    get:
+      tags: [operations]
+      operationId: getHealth
+      summary: Liveness (no token needed)
+      security: []
+      responses:
+        '200':
+          description: The server is up.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Health'
+        '4XX':
+          $ref: '#/components/responses/ClientError'
+
+  /metrics:
+    get:
+      tags: [operations]
+      operationId: getMetrics
+      summary: Prometheus metrics
+      description: |
+        `citymesh_http_requests_total{method,code}`, `citymesh_http_request_seconds` (histogram),
+        `citymesh_queue_depth`, `citymesh_leases_active`, `citymesh_jobs{status}`.
+      security: []
+      responses:
+        '200':
+          description: Prometheus text exposition format.
+          content:
+            text/plain:
+              schema:
+                type: string
+        '4XX':
+          $ref: '#/components/responses/ClientError'
+
+  /v1/worker/lease:
+    post:
+      tags: [worker]
+      operationId: leaseTask
+      summary: Lease the next queued task
+      security:
+        - workerToken: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/LeaseRequest'
+      responses:
+        '200':
+          description: A task, leased until `lease_expires`.
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [task]
+                properties:
+                  task:
+                    $ref: '#/components/schemas/Task'
+        '204':
+          description: Nothing is queued; ask again later.
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+
+  /v1/worker/tasks/{taskId}/heartbeat:
+    parameters:
+      - $ref: '#/components/parameters/taskId'
+    post:
+      tags: [worker]
+      operationId: heartbeatTask
+      summary: Extend the lease, report progress and log lines
+      security:
+        - workerToken: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/HeartbeatRequest'
+      responses:
+        '200':
+          description: Lease extended; `cancel` tells the worker to kill the stage.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HeartbeatResponse'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '409':
+          $ref: '#/components/responses/Conflict'
+
+  /v1/worker/tasks/{taskId}/inputs/{name}:
+    parameters:
+      - $ref: '#/components/parameters/taskId'
+      - $ref: '#/components/parameters/artifactName'
+      - $ref: '#/components/parameters/leaseIdHeader'
+    get:
+      tags: [worker]
+      operationId: getTaskInput
+      summary: An input's bytes
+      security:
+        - workerToken: []
+      responses:
+        '200':
+          description: The input (`dataset/<path>` or `artifacts/<name>`).
+          content:
+            application/octet-stream:
+              schema:
+                type: string
+                format: binary
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '409':
+          $ref: '#/components/responses/Conflict'
+
+  /v1/worker/tasks/{taskId}/outputs/{name}:
+    parameters:
+      - $ref: '#/components/parameters/taskId'
+      - $ref: '#/components/parameters/artifactName'
+      - $ref: '#/components/parameters/leaseIdHeader'
+    put:
+      tags: [worker]
+      operationId: putTaskOutput
+      summary: Upload an output file of the task
+      security:
+        - workerToken: []
+      parameters:
+        - name: X-Content-SHA256
+          in: header
+          required: true
+          description: Hex SHA-256 of the body; checked on arrival.
+          schema:
+            type: string
+            pattern: '^[0-9a-fA-F]{64}$'
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema:
+              type: string
+              format: binary
+      responses:
+        '201':
+          description: Stored.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/OutputFile'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '409':
+          $ref: '#/components/responses/Conflict'
+        '413':
+          $ref: '#/components/responses/TooLarge'
+        '422':
+          $ref: '#/components/responses/Unprocessable'
+
+  /v1/worker/tasks/{taskId}/complete:
+    parameters:
+      - $ref: '#/components/parameters/taskId'
+    post:
+      tags: [worker]
+      operationId: completeTask
+      summary: Finish the task successfully
+      security:
+        - workerToken: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/CompleteRequest'
+      responses:
+        '200':
+          description: Recorded.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Ok'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '409':
+          $ref: '#/components/responses/Conflict'
+        '422':
+          $ref: '#/components/responses/Unprocessable'
+
+  /v1/worker/tasks/{taskId}/fail:
+    parameters:
+      - $ref: '#/components/parameters/taskId'
+    post:
+      tags: [worker]
+      operationId: failTask
+      summary: Report that the task failed
+      security:
+        - workerToken: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/FailRequest'
+      responses:
+        '200':
+          description: Recorded; the task is retried or the job fails.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Ok'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '409':
+          $ref: '#/components/responses/Conflict'
+
+components:
+  securitySchemes:
+    userToken:
+      type: http
+      scheme: bearer
+      description: |
+        User token `cmu_...` of one tenant (`citymesh-server token create`). Another tenant's ids
+        answer 404. Tokens are stored as SHA-256 hashes.
+    workerToken:
+      type: http
+      scheme: bearer
+      description: Worker token `cmw_...`; reaches only `/v1/worker/...`.
+
+  parameters:
+    datasetId:
+      name: datasetId
+      in: path
+      required: true
+      description: Dataset id.
+      schema:
+        type: string
+    jobId:
+      name: jobId
+      in: path
+      required: true
+      description: Job id.
+      schema:
+        type: string
+    taskId:
+      name: taskId
+      in: path
+      required: true
+      description: Task id.
+      schema:
+        type: string
+    processId:
+      name: processId
+      in: path
+      required: true
+      description: Process id; this server runs `reconstruct`.
+      schema:
+        type: string
+        enum: [reconstruct]
+    filePath:
+      name: path
+      in: path
+      required: true
+      x-multi-segment: true
+      description: |
+        File path from the manifest, e.g. `images/uav/0001.jpg`. It spans several path
+        segments; each segment may be percent-encoded.
+      schema:
+        type: string
+    artifactName:
+      name: name
+      in: path
+      required: true
+      x-multi-segment: true
+      description: |
+        Artifact or input name, e.g. `sfm/cameras.txt` or `dataset/images/uav/0001.jpg`; spans
+        several path segments.
+      schema:
+        type: string
+    leaseIdHeader:
+      name: X-Lease-Id
+      in: header
+      required: true
+      description: The lease id of the task (from the lease answer).
+      schema:
+        type: string
+    limit:
+      name: limit
+      in: query
+      required: false
+      description: Page size.
+      schema:
+        type: integer
+        minimum: 1
+        maximum: 500
+        default: 50
+    offset:
+      name: offset
+      in: query
+      required: false
+      description: Items to skip.
+      schema:
+        type: integer
+        minimum: 0
+        default: 0
+
+  headers:
+    Location:
+      description: URL path of the created resource.
+      schema:
+        type: string
+    ETag:
+      description: Quoted hex SHA-256 of the artifact.
+      schema:
+        type: string
+    AccessControlAllowOrigin:
+      description: '`*`: portals on other origins may load artifacts.'
+      schema:
+        type: string
+
+  responses:
+    ClientError:
+      description: Any client error (wrong method, oversize headers...).
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    BadRequest:
+      description: Malformed or invalid input; `field` names the JSON pointer or file at fault.
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    Unauthorized:
+      description: Missing or invalid bearer token.
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    Forbidden:
+      description: The token is of the wrong kind for this endpoint.
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    NotFound:
+      description: No such resource for this tenant.
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    Conflict:
+      description: |
+        Conflicts with the current state (chunk beyond the stored offset with `stored_bytes`,
+        incomplete dataset with `missing`, lease no longer held, dataset in use...).
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    TooLarge:
+      description: The body or file exceeds the server's limit.
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    RangeNotSatisfiable:
+      description: The Range header does not fit the artifact.
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    Unprocessable:
+      description: Content fails verification (sha256 mismatch, size mismatch).
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+
+  schemas:
+    Block:
+      $ref: './schemas/block.schema.json'
+    JobRequest:
+      $ref: './schemas/job_request.schema.json'
+    JobStatus:
+      $ref: './schemas/job_status.schema.json'
+    Problem:
+      $ref: './schemas/problem.schema.json'
+    Report:
+      $ref: './schemas/report.schema.json'
+
+    Link:
+      type: object
+      required: [href, rel]
+      properties:
+        href:
+          type: string
+        rel:
+          type: string
+        type:
+          type: string
+        title:
+          type: string
+
+    Sha256OrNull:
+      oneOf:
+        - type: string
+          pattern: '^[0-9a-f]{64}$'
+        - type: 'null'
+
+    FileState:
+      type: object
+      description: Upload state of one dataset file.
+      required: [path, stored_bytes, complete]
+      properties:
+        path:
+          type: string
+        sha256:
+          $ref: '#/components/schemas/Sha256OrNull'
+        stored_bytes:
+          type: integer
+          minimum: 0
+        size:
+          type: [integer, 'null']
+          minimum: 0
+        complete:
+          type: boolean
+
+    Dataset:
+      type: object
+      required: [id, name, status, links]
+      properties:
+        id:
+          type: string
+        name:
+          type: string
+        status:
+          type: string
+          enum: [uploading, ready]
+        created:
+          type: string
+          format: date-time
+        updated:
+          type: string
+          format: date-time
+        files:
+          type: array
+          items:
+            $ref: '#/components/schemas/FileState'
+        files_total:
+          type: integer
+          minimum: 0
+        files_complete:
+          type: integer
+          minimum: 0
+        stored_bytes:
+          type: integer
+          minimum: 0
+        links:
+          type: array
+          items:
+            $ref: '#/components/schemas/Link'
+
+    DatasetList:
+      type: object
+      required: [items, total, limit, offset, links]
+      properties:
+        items:
+          type: array
+          items:
+            $ref: '#/components/schemas/Dataset'
+        total:
+          type: integer
+          minimum: 0
+        limit:
+          type: integer
+          minimum: 1
+          maximum: 500
+        offset:
+          type: integer
+          minimum: 0
+        links:
+          type: array
+          items:
+            $ref: '#/components/schemas/Link'
+
+    JobList:
+      type: object
+      required: [items, total, limit, offset, links]
+      properties:
+        items:
+          type: array
+          items:
+            $ref: '#/components/schemas/JobStatus'
+        total:
+          type: integer
+          minimum: 0
+        limit:
+          type: integer
+          minimum: 1
+          maximum: 500
+        offset:
+          type: integer
+          minimum: 0
+        links:
+          type: array
+          items:
+            $ref: '#/components/schemas/Link'
+
+    Artifact:
+      type: object
+      required: [name, href, type, size, sha256]
+      properties:
+        name:
+          type: string
+          description: Result layout name (DESIGN.md section 4), e.g. `model.glb`.
+        href:
+          type: string
+        type:
+          type: string
+          description: Media type.
+        size:
+          type: integer
+          minimum: 0
+        sha256:
+          type: string
+          pattern: '^[0-9a-f]{64}$'
+        stage:
+          type: string
+
+    Results:
+      type: object
+      required: [artifacts]
+      properties:
+        artifacts:
+          type: array
+          items:
+            $ref: '#/components/schemas/Artifact'
+
+    ProcessSummary:
+      type: object
+      required: [id, version]
+      properties:
+        id:
+          type: string
+        title:
+          type: string
+        description:
+          type: string
+        version:
+          type: string
+        jobControlOptions:
+          type: array
+          items:
+            type: string
+        outputTransmission:
+          type: array
+          items:
+            type: string
+        links:
+          type: array
+          items:
+            $ref: '#/components/schemas/Link'
+
+    ProcessList:
+      type: object
+      required: [processes]
+      properties:
+        processes:
+          type: array
+          items:
+            $ref: '#/components/schemas/ProcessSummary'
+        links:
+          type: array
+          items:
+            $ref: '#/components/schemas/Link'
+
+    ProcessDescription:
+      allOf:
+        - $ref: '#/components/schemas/ProcessSummary'
+        - type: object
+          properties:
+            inputs:
+              type: object
+              description: OGC input descriptions (dataset, options).
+            outputs:
+              type: object
+              description: OGC output descriptions (the result layout).
+            stages:
+              type: array
+              description: The stages a job runs (api/pipeline.h).
+              items:
+                type: object
+
+    Health:
+      type: object
+      required: [status]
+      properties:
+        status:
+          type: string
+          const: ok
+        version:
+          type: string
+
+    LeaseRequest:
+      type: object
+      required: [worker]
+      properties:
+        worker:
+          type: string
+          description: '`host:pid` of the worker.'
+        slots:
+          type: integer
+          minimum: 1
+        memory_bytes:
+          type: integer
+          minimum: 0
+        stages:
+          type: array
+          description: Stages this worker can run (default all it knows).
+          items:
+            type: string
+
+    TaskInput:
+      type: object
+      required: [name, href, sha256, size]
+      properties:
+        name:
+          type: string
+          description: '`dataset/<path>` or `artifacts/<name>`.'
+        href:
+          type: string
+        sha256:
+          $ref: '#/components/schemas/Sha256OrNull'
+        size:
+          type: [integer, 'null']
+          minimum: 0
+
+    Task:
+      type: object
+      required: [id, job_id, stage, index, count, attempt, lease_id, lease_expires,
+                 heartbeat_interval_s, options, inputs]
+      properties:
+        id:
+          type: string
+        job_id:
+          type: string
+        stage:
+          type: string
+        index:
+          type: integer
+          minimum: 0
+        count:
+          type: integer
+          minimum: 1
+        attempt:
+          type: integer
+          minimum: 1
+        lease_id:
+          type: string
+        lease_expires:
+          type: string
+          format: date-time
+        heartbeat_interval_s:
+          type: number
+          exclusiveMinimum: 0
+        options:
+          type: object
+          description: The job's options (job_request.schema.json `options`).
+        inputs:
+          type: array
+          items:
+            $ref: '#/components/schemas/TaskInput'
+
+    HeartbeatRequest:
+      type: object
+      required: [lease_id]
+      properties:
+        lease_id:
+          type: string
+        progress:
+          type: number
+          minimum: 0
+          maximum: 1
+        message:
+          type: string
+        log:
+          type: array
+          items:
+            type: string
+
+    HeartbeatResponse:
+      type: object
+      required: [cancel]
+      properties:
+        cancel:
+          type: boolean
+        lease_expires:
+          type: [string, 'null']
+          format: date-time
+
+    OutputFile:
+      type: object
+      required: [name, sha256, size]
+      properties:
+        name:
+          type: string
+        sha256:
+          type: string
+          pattern: '^[0-9a-f]{64}$'
+        size:
+          type: integer
+          minimum: 0
+
+    CompleteRequest:
+      type: object
+      required: [lease_id, outputs]
+      properties:
+        lease_id:
+          type: string
+        summary:
+          type: object
+          description: The stage's summary.json.
+        outputs:
+          type: array
+          items:
+            $ref: '#/components/schemas/OutputFile'
+
+    FailRequest:
+      type: object
+      required: [lease_id, message]
+      properties:
+        lease_id:
+          type: string
+        message:
+          type: string
+        retryable:
+          type: boolean
+
+    Ok:
+      type: object
+      properties:
+        ok:
+          type: boolean
