@@ -16,6 +16,6 @@ if(TARGET citymesh_api)
   add_citymesh_test(server message SOURCES http/message_test.cc DEPS citymesh_server_http)
 endif()
 
-if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/app/CMakeLists.txt)
+if(TARGET citymesh_api)
   include(${CMAKE_CURRENT_SOURCE_DIR}/app/CMakeLists.txt)
 endif()

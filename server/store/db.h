@@ -56,10 +56,17 @@ class Stmt {
     return value ? Bind(index, *value) : Bind(index, std::nullopt);
   }
   template <typename... Args>
-  Stmt& BindAll(const Args&... args) {
+  Stmt& BindAll(const Args&... args) & {
     int index = 1;
     (Bind(index++, args), ...);
     return *this;
+  }
+  // On a fresh statement (`auto s = c.Prepare(...).BindAll(...)`), hands the statement on.
+  template <typename... Args>
+  Stmt&& BindAll(const Args&... args) && {
+    int index = 1;
+    (Bind(index++, args), ...);
+    return std::move(*this);
   }
 
   // Advances; true while there is a row.

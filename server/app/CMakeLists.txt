@@ -1,0 +1,6 @@
+# Included from server/CMakeLists.txt (needs citymesh_api).
+add_citymesh_library(citymesh_server_app
+  SOURCES app/common.cc app/auth.cc app/archive.cc app/datasets.cc app/scheduler.cc
+          app/router.cc
+  DEPS citymesh_server_http citymesh_server_store citymesh_api LibArchive::LibArchive
+       nlohmann_json::nlohmann_json absl::status absl::statusor absl::strings)

@@ -1,0 +1,87 @@
+#include "server/app/common.h"
+
+#include <ctime>
+
+#include "absl/strings/numbers.h"
+#include "server/http/message.h"
+#include "server/store/blob.h"
+#include "server/store/strings.h"
+
+namespace citymesh::server {
+
+std::string Rfc3339(int64_t unix_ms) {
+  std::time_t seconds = static_cast<std::time_t>(unix_ms / 1000);
+  std::tm tm{};
+  gmtime_r(&seconds, &tm);
+  char buffer[40];
+  std::snprintf(buffer, sizeof buffer, "%04d-%02d-%02dT%02d:%02d:%02d.%03dZ", tm.tm_year + 1900,
+                tm.tm_mon + 1, tm.tm_mday, tm.tm_hour, tm.tm_min, tm.tm_sec,
+                static_cast<int>(unix_ms % 1000));
+  return buffer;
+}
+
+nlohmann::json Rfc3339OrNull(const std::optional<int64_t>& unix_ms) {
+  return unix_ms ? nlohmann::json(Rfc3339(*unix_ms)) : nlohmann::json(nullptr);
+}
+
+std::string NewId(const std::string& prefix) { return prefix + RandomHex(10); }
+
+absl::StatusOr<Paging> ParsePaging(const std::map<std::string, std::string>& query) {
+  Paging paging;
+  if (auto it = query.find("limit"); it != query.end()) {
+    if (!absl::SimpleAtoi(it->second, &paging.limit) || paging.limit < 1 || paging.limit > 500) {
+      return HttpError(400, "invalid-paging", "limit must be an integer from 1 to 500", "limit");
+    }
+  }
+  if (auto it = query.find("offset"); it != query.end()) {
+    if (!absl::SimpleAtoi(it->second, &paging.offset) || paging.offset < 0) {
+      return HttpError(400, "invalid-paging", "offset must be a non-negative integer", "offset");
+    }
+  }
+  return paging;
+}
+
+nlohmann::json PagedList(nlohmann::json items, int64_t total, const Paging& paging,
+                         const std::string& base_href, const std::string& extra_query) {
+  auto href = [&](int64_t offset) {
+    return Cat(base_href, "?limit=", paging.limit, "&offset=", offset, extra_query);
+  };
+  nlohmann::json links = nlohmann::json::array();
+  links.push_back({{"href", href(paging.offset)}, {"rel", "self"}, {"type", "application/json"}});
+  if (paging.offset + paging.limit < total) {
+    links.push_back({{"href", href(paging.offset + paging.limit)}, {"rel", "next"},
+                     {"type", "application/json"}});
+  }
+  if (paging.offset > 0) {
+    links.push_back({{"href", href(std::max<int64_t>(0, paging.offset - paging.limit))},
+                     {"rel", "prev"}, {"type", "application/json"}});
+  }
+  return {{"items", std::move(items)}, {"total", total}, {"limit", paging.limit},
+          {"offset", paging.offset}, {"links", links}};
+}
+
+absl::StatusOr<nlohmann::json> ParseJsonBody(const std::string& body) {
+  try {
+    return nlohmann::json::parse(body);
+  } catch (const nlohmann::json::parse_error& e) {
+    return HttpError(400, "malformed-json",
+                     Cat("the request body is not valid JSON (at byte ", e.byte, ")"), "");
+  }
+}
+
+std::string EncodePath(const std::string& path) {
+  static const char* kHex = "0123456789ABCDEF";
+  std::string out;
+  for (unsigned char c : path) {
+    if (std::isalnum(c) || c == '-' || c == '_' || c == '.' || c == '~' || c == '/') {
+      out.push_back(static_cast<char>(c));
+    } else {
+      out.push_back('%');
+      out.push_back(kHex[c >> 4]);
+      out.push_back(kHex[c & 15]);
+    }
+  }
+  return out;
+}
+
+}  // namespace citymesh::server
