@@ -28,6 +28,13 @@ servers:
     description: a local citymesh-server (the port is in DATA_DIR/server.json)
 security:
   - userToken: []
+# Used by tools/validate-responses.mjs for requests that match no documented path (404) or no
+# documented method of a path (405): the server answers them with problem+json too.
+x-unmatched-responses:
+  '404':
+    $ref: '#/components/responses/ClientError'
+  '405':
+    $ref: '#/components/responses/ClientError'
 tags:
   - name: datasets
     description: Survey blocks and their files (resumable uploads).
@@ -74,6 +81,8 @@ paths:
           $ref: '#/components/responses/Forbidden'
         '413':
           $ref: '#/components/responses/TooLarge'
+        '4XX':
+          $ref: '#/components/responses/ClientError'
     get:
       tags: [datasets]
       operationId: listDatasets
@@ -95,6 +104,8 @@ paths:
         '403':
           $ref: '#/components/responses/Forbidden'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /v1/datasets/{datasetId}:
     parameters:
       - $ref: '#/components/parameters/datasetId'
@@ -115,6 +126,8 @@ paths:
           $ref: '#/components/responses/Forbidden'
         '404':
           $ref: '#/components/responses/NotFound'
+        '4XX':
+          $ref: '#/components/responses/ClientError'
     delete:
       tags: [datasets]
       operationId: deleteDataset
@@ -131,6 +144,8 @@ paths:
         '409':
           $ref: '#/components/responses/Conflict'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /v1/datasets/{datasetId}/manifest:
     parameters:
       - $ref: '#/components/parameters/datasetId'
@@ -152,6 +167,8 @@ paths:
         '404':
           $ref: '#/components/responses/NotFound'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /v1/datasets/{datasetId}/files/{path}:
     parameters:
       - $ref: '#/components/parameters/datasetId'
@@ -215,6 +232,8 @@ paths:
           $ref: '#/components/responses/TooLarge'
         '422':
           $ref: '#/components/responses/Unprocessable'
+        '4XX':
+          $ref: '#/components/responses/ClientError'
     head:
       tags: [datasets]
       operationId: headDatasetFile
@@ -238,6 +257,8 @@ paths:
         '404':
           description: No such dataset or file (no body for HEAD).
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /v1/datasets/{datasetId}/archive:
     parameters:
       - $ref: '#/components/parameters/datasetId'
@@ -289,6 +310,8 @@ paths:
         '422':
           $ref: '#/components/responses/Unprocessable'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /v1/datasets/{datasetId}/commit:
     parameters:
       - $ref: '#/components/parameters/datasetId'
@@ -312,6 +335,8 @@ paths:
         '409':
           $ref: '#/components/responses/Conflict'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /processes:
     get:
       tags: [processes]
@@ -327,6 +352,8 @@ paths:
         '401':
           $ref: '#/components/responses/Unauthorized'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /processes/{processId}:
     parameters:
       - $ref: '#/components/parameters/processId'
@@ -346,6 +373,8 @@ paths:
         '404':
           $ref: '#/components/responses/NotFound'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /processes/{processId}/execution:
     parameters:
       - $ref: '#/components/parameters/processId'
@@ -380,6 +409,8 @@ paths:
         '409':
           $ref: '#/components/responses/Conflict'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /jobs:
     get:
       tags: [jobs]
@@ -409,6 +440,8 @@ paths:
         '403':
           $ref: '#/components/responses/Forbidden'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /jobs/{jobId}:
     parameters:
       - $ref: '#/components/parameters/jobId'
@@ -429,6 +462,8 @@ paths:
           $ref: '#/components/responses/Forbidden'
         '404':
           $ref: '#/components/responses/NotFound'
+        '4XX':
+          $ref: '#/components/responses/ClientError'
     delete:
       tags: [jobs]
       operationId: dismissJob
@@ -450,6 +485,8 @@ paths:
         '409':
           $ref: '#/components/responses/Conflict'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /jobs/{jobId}/results:
     parameters:
       - $ref: '#/components/parameters/jobId'
@@ -473,6 +510,8 @@ paths:
         '409':
           $ref: '#/components/responses/Conflict'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /jobs/{jobId}/restart:
     parameters:
       - $ref: '#/components/parameters/jobId'
@@ -516,6 +555,8 @@ paths:
         '409':
           $ref: '#/components/responses/Conflict'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /jobs/{jobId}/events:
     parameters:
       - $ref: '#/components/parameters/jobId'
@@ -540,6 +581,8 @@ paths:
         '404':
           $ref: '#/components/responses/NotFound'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /jobs/{jobId}/log:
     parameters:
       - $ref: '#/components/parameters/jobId'
@@ -561,6 +604,8 @@ paths:
         '404':
           $ref: '#/components/responses/NotFound'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /jobs/{jobId}/artifacts/{name}:
     parameters:
       - $ref: '#/components/parameters/jobId'
@@ -629,6 +674,8 @@ paths:
         '416':
           $ref: '#/components/responses/RangeNotSatisfiable'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /health:
     get:
       tags: [operations]
@@ -697,6 +744,8 @@ paths:
         '403':
           $ref: '#/components/responses/Forbidden'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /v1/worker/tasks/{taskId}/heartbeat:
     parameters:
       - $ref: '#/components/parameters/taskId'
@@ -730,6 +779,8 @@ paths:
         '409':
           $ref: '#/components/responses/Conflict'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /v1/worker/tasks/{taskId}/inputs/{name}:
     parameters:
       - $ref: '#/components/parameters/taskId'
@@ -758,6 +809,8 @@ paths:
         '409':
           $ref: '#/components/responses/Conflict'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /v1/worker/tasks/{taskId}/outputs/{name}:
     parameters:
       - $ref: '#/components/parameters/taskId'
@@ -806,6 +859,8 @@ paths:
         '422':
           $ref: '#/components/responses/Unprocessable'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /v1/worker/tasks/{taskId}/complete:
     parameters:
       - $ref: '#/components/parameters/taskId'
@@ -841,6 +896,8 @@ paths:
         '422':
           $ref: '#/components/responses/Unprocessable'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /v1/worker/tasks/{taskId}/fail:
     parameters:
       - $ref: '#/components/parameters/taskId'
@@ -874,6 +931,8 @@ paths:
         '409':
           $ref: '#/components/responses/Conflict'
 
+        '4XX':
+          $ref: '#/components/responses/ClientError'
 components:
   securitySchemes:
     userToken:
@@ -980,7 +1039,9 @@ components:
 
   responses:
     ClientError:
-      description: Any client error (wrong method, oversize headers...).
+      description: |
+        Any other client error (wrong token kind, oversize body, method not allowed...), always
+        problem+json.
       content:
         application/problem+json:
           schema:

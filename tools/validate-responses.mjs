@@ -167,7 +167,15 @@ function main() {
   addFormats(ajv);
   ajv.addFormat('binary', true);
   const specId = pathToFileURL(specFile).href;
-  ajv.addSchema({ $id: specId, components: spec.components || {}, paths: spec.paths }, specId);
+  ajv.addSchema(
+    {
+      $id: specId,
+      components: spec.components || {},
+      paths: spec.paths,
+      'x-unmatched-responses': spec['x-unmatched-responses'] || {},
+    },
+    specId,
+  );
   const external = new Map();
   collectExternalFiles(spec, specFile, external);
   for (const [file, doc] of external) {
@@ -199,21 +207,41 @@ function main() {
     const method = String(rec.method || '').toLowerCase();
     const label = `${where}: ${String(rec.method).toUpperCase()} ${rec.path} -> ${rec.status}`;
     const t = findTemplate(templates, String(rec.path || ''));
-    if (!t) return failures.push(`${label}: no path template in the spec matches`);
-    const operation = t.item[method];
-    if (!operation) return failures.push(`${label}: ${t.template} has no ${method} operation`);
-    const [responses] = resolveLocal(spec, operation.responses || {}, '');
-    const [responseRef, key] = findResponse(responses, rec.status);
-    if (!responseRef) {
-      return failures.push(`${label}: ${t.template} ${method} documents no ${rec.status} response`);
+    const operation = t ? t.item[method] : undefined;
+    let responseRef;
+    let key;
+    let basePointer;
+    let coverage;
+    if (!operation) {
+      // Unknown path (404) or method (405): the spec's x-unmatched-responses describe them.
+      const unmatched = spec['x-unmatched-responses'] || {};
+      const expected = t ? '405' : '404';
+      if (String(rec.status) !== expected || !unmatched[expected]) {
+        return failures.push(
+          t ? `${label}: ${t.template} has no ${method} operation`
+            : `${label}: no path template in the spec matches`);
+      }
+      [responseRef, key] = [unmatched[expected], expected];
+      basePointer = `/x-unmatched-responses/${expected}`;
+      coverage = `unmatched ${expected}`;
+    } else {
+      const [responses] = resolveLocal(spec, operation.responses || {}, '');
+      [responseRef, key] = findResponse(responses, rec.status);
+      if (!responseRef) {
+        return failures.push(
+          `${label}: ${t.template} ${method} documents no ${rec.status} response`);
+      }
+      basePointer = `/paths/${encodePointerToken(t.template)}/${method}/responses/${key}`;
+      coverage = `${method} ${t.template} ${key}`;
     }
-    const basePointer = `/paths/${encodePointerToken(t.template)}/${method}/responses/${key}`;
     const [response, responsePointer] = resolveLocal(spec, responseRef, basePointer);
     const contentType = String(rec.content_type || '').split(';')[0].trim().toLowerCase();
     const hasBody = !(rec.body === null || rec.body === undefined || rec.body === '');
     const content = response.content || {};
-    if (!contentType && !hasBody) {
-      covered.add(`${method} ${t.template} ${key}`);
+    // HEAD, 204 and 304 answers never have a body, whatever Content-Type they announce.
+    const bodyless = method === 'head' || rec.status === 204 || rec.status === 304;
+    if (!hasBody && (!contentType || bodyless)) {
+      covered.add(coverage);
       return;
     }
     const media = content[contentType];
@@ -248,7 +276,7 @@ function main() {
         .join('; ');
       return failures.push(`${label}: body does not match ${schemaPointer}: ${errors}`);
     }
-    covered.add(`${method} ${t.template} ${key}`);
+    covered.add(coverage);
   });
 
   for (const f of failures) console.log(`FAIL ${f}`);
