@@ -108,9 +108,9 @@ absl::Status UploadFile(api::HttpClient& client, const std::string& dataset_id,
       return absl::InternalError(absl::StrCat(name, ": bad Upload-Offset \"", offset, "\""));
     }
     if (stored > size) {
-      return absl::FailedPreconditionError(absl::StrCat(
-          name, ": the server holds ", stored, " bytes but the local file has ", size,
-          " (did the file change?)"));
+      return absl::FailedPreconditionError(absl::StrCat(name, ": the server holds ", stored,
+                                                        " bytes but the local file has ", size,
+                                                        " (did the file change?)"));
     }
     show_stored(stored);
     bool again = false;
@@ -160,8 +160,8 @@ absl::Status StatusOfAnswer(std::string_view what, const api::HttpResponse& resp
     }
   }
   if (message.empty()) {
-    message = absl::StrCat("HTTP ", response.status,
-                           response.body.empty() ? "" : ": ", response.body.substr(0, 300));
+    message = absl::StrCat("HTTP ", response.status, response.body.empty() ? "" : ": ",
+                           response.body.substr(0, 300));
   }
   if (!field.empty() && message.find(field) == std::string::npos) {
     absl::StrAppend(&message, " (field ", field, ")");
@@ -187,28 +187,33 @@ absl::StatusOr<std::vector<std::string>> ParseList(std::string_view text, std::s
     std::string name(absl::StripAsciiWhitespace(item));
     if (!allowed.empty() && std::find(allowed.begin(), allowed.end(), name) == allowed.end()) {
       return absl::InvalidArgumentError(absl::StrCat("--", AbslView(what), ": unknown '", name,
-                                                     "' (one of ", absl::StrJoin(allowed, ", "), ")"));
+                                                     "' (one of ", absl::StrJoin(allowed, ", "),
+                                                     ")"));
     }
     if (std::find(items.begin(), items.end(), name) == items.end()) items.push_back(name);
   }
-  if (items.empty()) return absl::InvalidArgumentError(absl::StrCat("--", AbslView(what), ": empty list"));
+  if (items.empty())
+    return absl::InvalidArgumentError(absl::StrCat("--", AbslView(what), ": empty list"));
   return items;
 }
 
-absl::StatusOr<std::string> SubmitBlock(const Connection& connection, const SubmitOptions& options) {
+absl::StatusOr<std::string> SubmitBlock(const Connection& connection,
+                                        const SubmitOptions& options) {
   const fs::path manifest_path = options.block_dir / "block.json";
   std::ifstream in(manifest_path, std::ios::binary);
   if (!in) return absl::InvalidArgumentError(absl::StrCat(manifest_path.string(), ": cannot open"));
   std::string manifest((std::istreambuf_iterator<char>(in)), {});
   absl::StatusOr<nlohmann::json> parsed = api::ParseJsonText(manifest);
   if (!parsed.ok()) {
-    return absl::InvalidArgumentError(absl::StrCat(manifest_path.string(), ": ", MessageOf(parsed.status())));
+    return absl::InvalidArgumentError(
+        absl::StrCat(manifest_path.string(), ": ", MessageOf(parsed.status())));
   }
 
   api::HttpClient client(connection.server, connection.token);
   absl::StatusOr<api::HttpResponse> created = client.Request("POST", "/v1/datasets", manifest);
   if (!created.ok()) return created.status();
-  if (created->status != 201 && created->status != 200) return StatusOfAnswer("block.json", *created);
+  if (created->status != 201 && created->status != 200)
+    return StatusOfAnswer("block.json", *created);
   absl::StatusOr<nlohmann::json> dataset = JsonBody("POST /v1/datasets", *created);
   if (!dataset.ok()) return dataset.status();
   const std::string dataset_id = dataset->value("id", "");
@@ -233,9 +238,9 @@ absl::StatusOr<std::string> SubmitBlock(const Connection& connection, const Subm
       fs::path local = options.block_dir / name;
       std::error_code error;
       if (!fs::is_regular_file(local, error)) {
-        return api::WithField(
-            absl::InvalidArgumentError(absl::StrCat(name, ": missing in ", options.block_dir.string())),
-            name);
+        return api::WithField(absl::InvalidArgumentError(
+                                  absl::StrCat(name, ": missing in ", options.block_dir.string())),
+                              name);
       }
       const uint64_t size = fs::file_size(local, error);
       if (file.contains("size") && file["size"].is_number_unsigned() &&
@@ -257,7 +262,8 @@ absl::StatusOr<std::string> SubmitBlock(const Connection& connection, const Subm
   absl::Status first_error;
   std::atomic<bool> failed{false};
   std::vector<std::thread> threads;
-  const int thread_count = std::max(1, std::min<int>(options.parallel, static_cast<int>(pending.size())));
+  const int thread_count =
+      std::max(1, std::min<int>(options.parallel, static_cast<int>(pending.size())));
   for (int t = 0; t < thread_count; ++t) {
     threads.emplace_back([&] {
       api::HttpClient worker_client(connection.server, connection.token);
@@ -307,8 +313,8 @@ absl::StatusOr<nlohmann::json> WatchJob(const Connection& connection, const std:
   int failures = 0;
   while (true) {
     bool done = false;
-    absl::StatusOr<api::HttpResponse> stream = client.StreamEvents(
-        job_target + "/events", [&](const api::SseEvent& event) {
+    absl::StatusOr<api::HttpResponse> stream =
+        client.StreamEvents(job_target + "/events", [&](const api::SseEvent& event) {
           if (event.event == "status") {
             nlohmann::json status = nlohmann::json::parse(event.data, nullptr, false);
             if (!status.is_object()) return true;
@@ -345,8 +351,8 @@ absl::StatusOr<nlohmann::json> WatchJob(const Connection& connection, const std:
       return StatusOfAnswer(absl::StrCat("job ", job_id), *get);
     } else {
       if (++failures > 40) {
-        return absl::UnavailableError(absl::StrCat("lost the server while watching job ", job_id,
-                                                   ": ", TransientText(get)));
+        return absl::UnavailableError(
+            absl::StrCat("lost the server while watching job ", job_id, ": ", TransientText(get)));
       }
       SleepMillis(BackoffMillis(failures, 250, 5000));
     }
@@ -359,7 +365,8 @@ absl::Status FetchResults(const Connection& connection, const std::string& job_i
   absl::StatusOr<api::HttpResponse> answer =
       client.Request("GET", absl::StrCat("/jobs/", EncodePath(job_id), "/results"));
   if (!answer.ok()) return answer.status();
-  if (answer->status != 200) return StatusOfAnswer(absl::StrCat("results of job ", job_id), *answer);
+  if (answer->status != 200)
+    return StatusOfAnswer(absl::StrCat("results of job ", job_id), *answer);
   absl::StatusOr<nlohmann::json> results = JsonBody("results", *answer);
   if (!results.ok()) return results.status();
   auto artifacts = results->find("artifacts");
@@ -416,8 +423,8 @@ absl::Status FetchResults(const Connection& connection, const std::string& job_i
 
 absl::Status PrintStatus(const Connection& connection, const std::string& job_id, bool as_json) {
   api::HttpClient client(connection.server, connection.token);
-  const std::string target = job_id.empty() ? "/jobs?limit=500"
-                                            : absl::StrCat("/jobs/", EncodePath(job_id));
+  const std::string target =
+      job_id.empty() ? "/jobs?limit=500" : absl::StrCat("/jobs/", EncodePath(job_id));
   absl::StatusOr<api::HttpResponse> answer = client.Request("GET", target);
   if (!answer.ok()) return answer.status();
   if (answer->status != 200) return StatusOfAnswer(job_id.empty() ? "jobs" : job_id, *answer);
@@ -455,8 +462,8 @@ int ExitCodeOfJob(const nlohmann::json& job, std::string* message) {
     if (auto stages = job.find("stages"); stages != job.end() && stages->is_array()) {
       for (const nlohmann::json& stage : *stages) {
         if (stage.value("status", "") == "failed") {
-          absl::StrAppend(&text, "\n  stage ", stage.value("name", ""), " failed: ",
-                          stage.value("message", ""));
+          absl::StrAppend(&text, "\n  stage ", stage.value("name", ""),
+                          " failed: ", stage.value("message", ""));
         }
       }
     }
@@ -523,8 +530,9 @@ int RunBlock(const RunOptions& options) {
   } cleanup{data_dir, options.keep_data.has_value()};
   const fs::path log_path = data_dir / "citymesh-run.log";
 
-  absl::StatusOr<std::string> token_output = RunAndCapture(
-      {server_binary.string(), "token", "create", "--data", data_dir.string(), "--tenant", "local"});
+  absl::StatusOr<std::string> token_output =
+      RunAndCapture({server_binary.string(), "token", "create", "--data", data_dir.string(),
+                     "--tenant", "local"});
   if (!token_output.ok()) return ReportError(token_output.status());
   std::vector<std::string> token_lines =
       absl::StrSplit(*token_output, '\n', absl::SkipWhitespace());
@@ -535,10 +543,10 @@ int RunBlock(const RunOptions& options) {
   Connection connection;
   connection.token = std::string(absl::StripAsciiWhitespace(token_lines.back()));
 
-  absl::StatusOr<pid_t> server = StartWithLog(
-      {server_binary.string(), "--data", data_dir.string(), "--listen", "127.0.0.1:0",
-       "--local-workers", std::to_string(options.workers)},
-      log_path);
+  absl::StatusOr<pid_t> server =
+      StartWithLog({server_binary.string(), "--data", data_dir.string(), "--listen", "127.0.0.1:0",
+                    "--local-workers", std::to_string(options.workers)},
+                   log_path);
   if (!server.ok()) return ReportError(server.status());
   struct StopServer {
     pid_t pid;
@@ -547,8 +555,9 @@ int RunBlock(const RunOptions& options) {
 
   // server.json appears once the server listens; it names the port it got.
   const fs::path server_json = data_dir / "server.json";
-  const auto deadline = std::chrono::steady_clock::now() +
-                        std::chrono::milliseconds(static_cast<int64_t>(options.server_start_timeout_s * 1000));
+  const auto deadline =
+      std::chrono::steady_clock::now() +
+      std::chrono::milliseconds(static_cast<int64_t>(options.server_start_timeout_s * 1000));
   while (connection.server.empty()) {
     if (fs::exists(server_json, error)) {
       std::ifstream in(server_json);

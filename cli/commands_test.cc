@@ -23,15 +23,15 @@ int Main(std::vector<std::string> args) {
 TEST(CitymeshMain, UsageErrorsExitWithTwo) {
   ::unsetenv("CITYMESH_SERVER");
   ::unsetenv("CITYMESH_TOKEN");
-  EXPECT_EQ(Main({}), kExitUsage);                        // no subcommand
-  EXPECT_EQ(Main({"frobnicate"}), kExitUsage);            // unknown subcommand
-  EXPECT_EQ(Main({"status"}), kExitUsage);                // no server/token
-  EXPECT_EQ(Main({"fetch", "job1"}), kExitUsage);         // --out missing
+  EXPECT_EQ(Main({}), kExitUsage);                 // no subcommand
+  EXPECT_EQ(Main({"frobnicate"}), kExitUsage);     // unknown subcommand
+  EXPECT_EQ(Main({"status"}), kExitUsage);         // no server/token
+  EXPECT_EQ(Main({"fetch", "job1"}), kExitUsage);  // --out missing
   EXPECT_EQ(Main({"--server", "http://127.0.0.1:1", "--token", "t", "submit", "/nonexistent",
                   "--platforms", "aerial,drone"}),
-            kExitUsage);                                  // unknown platform
+            kExitUsage);  // unknown platform
   EXPECT_EQ(Main({"--server", "http://127.0.0.1:1", "--token", "t", "submit", "/nonexistent"}),
-            kExitUsage);                                  // no block.json there
+            kExitUsage);  // no block.json there
   EXPECT_EQ(Main({"--help"}), kExitOk);
 }
 
@@ -64,7 +64,8 @@ TEST(StatusOfAnswer, UsesTheProblemDetailAndField) {
   EXPECT_EQ(status.message(), "block.json: unknown sensor 'mms-9' (field /images/2/sensor)");
   EXPECT_EQ(api::FieldOf(status), "/images/2/sensor");
   // A detail that already names the field does not repeat it.
-  response.body = R"({"status": 400, "detail": "/images/2/sensor: unknown", "field": "/images/2/sensor"})";
+  response.body =
+      R"({"status": 400, "detail": "/images/2/sensor: unknown", "field": "/images/2/sensor"})";
   EXPECT_EQ(StatusOfAnswer("", response).message(), "/images/2/sensor: unknown");
   response.status = 503;
   response.body = "busy";
@@ -88,7 +89,8 @@ TEST(ExitCodeOfJob, SuccessfulOnlyIsZero) {
       {"jobID", "j"},
       {"status", "failed"},
       {"message", "validate failed"},
-      {"stages", {{{"name", "validate"}, {"status", "failed"}, {"message", "images/a.png: missing"}}}}};
+      {"stages",
+       {{{"name", "validate"}, {"status", "failed"}, {"message", "images/a.png: missing"}}}}};
   EXPECT_EQ(ExitCodeOfJob(failed, &message), kExitFailed);
   EXPECT_THAT(message, HasSubstr("stage validate failed: images/a.png: missing"));
   EXPECT_EQ(ExitCodeOfJob({{"status", "dismissed"}}, nullptr), kExitFailed);

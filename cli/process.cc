@@ -80,8 +80,8 @@ absl::StatusOr<std::string> RunAndCapture(const std::vector<std::string>& argv) 
   while (::waitpid(pid, &status, 0) < 0 && errno == EINTR) {
   }
   if (!WIFEXITED(status) || WEXITSTATUS(status) != 0) {
-    return absl::InternalError(absl::StrCat(absl::StrJoin(argv, " "), " failed: ",
-                                            error_text.empty() ? "no message" : error_text));
+    return absl::InternalError(absl::StrCat(
+        absl::StrJoin(argv, " "), " failed: ", error_text.empty() ? "no message" : error_text));
   }
   return output;
 }
@@ -89,7 +89,8 @@ absl::StatusOr<std::string> RunAndCapture(const std::vector<std::string>& argv) 
 absl::StatusOr<pid_t> StartWithLog(const std::vector<std::string>& argv, const fs::path& log_path) {
   int log = ::open(log_path.c_str(), O_WRONLY | O_CREAT | O_APPEND | O_CLOEXEC, 0644);
   if (log < 0) {
-    return absl::InternalError(absl::StrCat("cannot open ", log_path.string(), ": ", std::strerror(errno)));
+    return absl::InternalError(
+        absl::StrCat("cannot open ", log_path.string(), ": ", std::strerror(errno)));
   }
   posix_spawn_file_actions_t actions;
   posix_spawn_file_actions_init(&actions);
@@ -101,7 +102,8 @@ absl::StatusOr<pid_t> StartWithLog(const std::vector<std::string>& argv, const f
   int rc = ::posix_spawn(&pid, pointers[0], &actions, nullptr, pointers.data(), environ);
   posix_spawn_file_actions_destroy(&actions);
   ::close(log);
-  if (rc != 0) return absl::NotFoundError(absl::StrCat("cannot run ", argv[0], ": ", std::strerror(rc)));
+  if (rc != 0)
+    return absl::NotFoundError(absl::StrCat("cannot run ", argv[0], ": ", std::strerror(rc)));
   return pid;
 }
 

@@ -32,9 +32,9 @@ std::string FormatBar(double fraction, int width) {
 
 std::string FormatTransferLine(std::string_view label, uint64_t done_bytes, uint64_t total_bytes,
                                double seconds, int files_done, int files_total, int bar_width) {
-  const double fraction =
-      total_bytes == 0 ? (files_total == 0 ? 1.0 : double(files_done) / files_total)
-                       : double(done_bytes) / double(total_bytes);
+  const double fraction = total_bytes == 0
+                              ? (files_total == 0 ? 1.0 : double(files_done) / files_total)
+                              : double(done_bytes) / double(total_bytes);
   const double rate = seconds > 0 ? double(done_bytes) / seconds : 0;
   return absl::StrFormat("%s %s  %s / %s  %s/s  %d/%d files", std::string(label),
                          FormatBar(fraction, bar_width), FormatBytes(done_bytes),
@@ -62,7 +62,8 @@ std::vector<std::string> FormatJobLines(const nlohmann::json& job, int bar_width
                                          text(stage, "status"));
       const int tasks = static_cast<int>(number(stage, "tasks"));
       if (tasks > 1) {
-        line += absl::StrFormat("  %d/%d tasks", static_cast<int>(number(stage, "tasks_done")), tasks);
+        line +=
+            absl::StrFormat("  %d/%d tasks", static_cast<int>(number(stage, "tasks_done")), tasks);
       }
       if (std::string message = text(stage, "message"); !message.empty()) {
         line += "  " + message.substr(0, 120);

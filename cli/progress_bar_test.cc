@@ -66,9 +66,10 @@ std::string Captured(std::FILE* file) {
 TEST(JobBoard, OnAPipePrintsOnlyChanges) {
   std::FILE* file = std::tmpfile();
   JobBoard board(file, /*interactive=*/false);
-  nlohmann::json job = {{"jobID", "j"},
-                        {"status", "running"},
-                        {"stages", {{{"name", "validate"}, {"status", "running"}, {"progress", 10}}}}};
+  nlohmann::json job = {
+      {"jobID", "j"},
+      {"status", "running"},
+      {"stages", {{{"name", "validate"}, {"status", "running"}, {"progress", 10}}}}};
   board.Update(job);
   board.Update(job);  // no change: no line
   job["stages"][0]["progress"] = 15;

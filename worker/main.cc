@@ -99,8 +99,11 @@ int main(int argc, char** argv) {
   }
   std::string worker_name = absl::StrCat(HostName(), ":", ::getpid());
   LogEvent(spdlog::level::info, "worker starting",
-           {{"server", server}, {"worker", worker_name}, {"slots", slots},
-            {"memory_limit", memory_limit}, {"scratch", scratch},
+           {{"server", server},
+            {"worker", worker_name},
+            {"slots", slots},
+            {"memory_limit", memory_limit},
+            {"scratch", scratch},
             {"test_stages", enable_test_stages}});
 
   // First signal: stop leasing and let running tasks finish for --drain-seconds; then (or at a
@@ -145,9 +148,8 @@ int main(int argc, char** argv) {
       citymesh::service::HttpWorkerApi api(server, token);
       citymesh::service::TaskExecutor executor(api, executor_options, &abandon);
       citymesh::service::LeaseLoopOptions loop_options;
-      loop_options.lease = {.worker = worker_name,
-                            .slots = 1,
-                            .memory_bytes = static_cast<int64_t>(memory_limit)};
+      loop_options.lease = {
+          .worker = worker_name, .slots = 1, .memory_bytes = static_cast<int64_t>(memory_limit)};
       loop_options.once = once;
       citymesh::service::LeaseLoopResult result =
           citymesh::service::RunLeaseLoop(api, executor, loop_options, stop);

@@ -15,8 +15,8 @@ using ::testing::ElementsAre;
 using ::testing::HasSubstr;
 
 fs::path FreshDir(const std::string& name) {
-  fs::path dir = fs::temp_directory_path() / ("citymesh_core_test_" + name + "_" +
-                                              std::to_string(::getpid()));
+  fs::path dir =
+      fs::temp_directory_path() / ("citymesh_core_test_" + name + "_" + std::to_string(::getpid()));
   fs::remove_all(dir);
   return dir;
 }
@@ -60,16 +60,21 @@ TEST(SubProgress, MapsOntoParentRange) {
 }
 
 TEST(Task, RoundTripsThroughJson) {
-  nlohmann::json json = {
-      {"id", "t1"},           {"job_id", "j1"},
-      {"stage", "validate"},  {"index", 0},
-      {"count", 1},           {"attempt", 2},
-      {"lease_id", "L"},      {"lease_expires", "2026-01-01T00:00:00Z"},
-      {"heartbeat_interval_s", 2.5},
-      {"options", {{"platforms", {"aerial"}}}},
-      {"inputs",
-       {{{"name", "dataset/block.json"}, {"href", "/v1/worker/tasks/t1/inputs/dataset/block.json"},
-         {"sha256", "ab"}, {"size", 12}}}}};
+  nlohmann::json json = {{"id", "t1"},
+                         {"job_id", "j1"},
+                         {"stage", "validate"},
+                         {"index", 0},
+                         {"count", 1},
+                         {"attempt", 2},
+                         {"lease_id", "L"},
+                         {"lease_expires", "2026-01-01T00:00:00Z"},
+                         {"heartbeat_interval_s", 2.5},
+                         {"options", {{"platforms", {"aerial"}}}},
+                         {"inputs",
+                          {{{"name", "dataset/block.json"},
+                            {"href", "/v1/worker/tasks/t1/inputs/dataset/block.json"},
+                            {"sha256", "ab"},
+                            {"size", 12}}}}};
   absl::StatusOr<Task> task = TaskFromJson(json);
   ASSERT_TRUE(task.ok()) << task.status();
   EXPECT_EQ(task->attempt, 2);

@@ -27,10 +27,10 @@ using StageFunction = std::function<absl::StatusOr<nlohmann::json>(const StageCo
 // Exit codes of `citymesh-worker stage-exec`.
 enum StageExitCode : int {
   kStageOk = 0,
-  kStageFailed = 1,          // internal or transient error: worth another attempt
-  kStageDataError = 2,       // the input data are wrong: another attempt fails the same way
-  kStageOutOfMemory = 3,     // the memory limit was hit: maybe another worker has more
-  kStageUsageError = 64,     // stage-exec was called wrongly (unknown stage, bad task dir)
+  kStageFailed = 1,       // internal or transient error: worth another attempt
+  kStageDataError = 2,    // the input data are wrong: another attempt fails the same way
+  kStageOutOfMemory = 3,  // the memory limit was hit: maybe another worker has more
+  kStageUsageError = 64,  // stage-exec was called wrongly (unknown stage, bad task dir)
 };
 
 // Data errors are the codes a bad survey block produces; everything else may be transient.

@@ -40,14 +40,14 @@ absl::StatusOr<Task> TaskFromJson(const nlohmann::json& json) {
   if (!json.is_object()) return absl::InvalidArgumentError("task: must be a JSON object");
   Task task;
   absl::Status status;
-  for (absl::Status s : {GetString(json, "id", true, task.id),
-                         GetString(json, "job_id", false, task.job_id),
-                         GetString(json, "stage", true, task.stage),
-                         GetString(json, "lease_id", true, task.lease_id),
-                         GetString(json, "lease_expires", false, task.lease_expires),
-                         GetNumber(json, "index", task.index), GetNumber(json, "count", task.count),
-                         GetNumber(json, "attempt", task.attempt),
-                         GetNumber(json, "heartbeat_interval_s", task.heartbeat_interval_s)}) {
+  for (absl::Status s :
+       {GetString(json, "id", true, task.id), GetString(json, "job_id", false, task.job_id),
+        GetString(json, "stage", true, task.stage),
+        GetString(json, "lease_id", true, task.lease_id),
+        GetString(json, "lease_expires", false, task.lease_expires),
+        GetNumber(json, "index", task.index), GetNumber(json, "count", task.count),
+        GetNumber(json, "attempt", task.attempt),
+        GetNumber(json, "heartbeat_interval_s", task.heartbeat_interval_s)}) {
     if (!s.ok()) return s;
   }
   if (!(task.heartbeat_interval_s > 0)) {
@@ -64,10 +64,9 @@ absl::StatusOr<Task> TaskFromJson(const nlohmann::json& json) {
       std::string where = absl::StrCat("inputs/", i);
       if (!item.is_object()) return FieldError(where, "must be an object");
       TaskInput input;
-      for (absl::Status s : {GetString(item, "name", true, input.name),
-                             GetString(item, "href", true, input.href),
-                             GetString(item, "sha256", false, input.sha256),
-                             GetNumber(item, "size", input.size)}) {
+      for (absl::Status s :
+           {GetString(item, "name", true, input.name), GetString(item, "href", true, input.href),
+            GetString(item, "sha256", false, input.sha256), GetNumber(item, "size", input.size)}) {
         if (!s.ok()) {
           return absl::InvalidArgumentError(absl::StrCat("task: /", where, ": ", s.message()));
         }

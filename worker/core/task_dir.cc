@@ -37,7 +37,8 @@ absl::StatusOr<TaskDir> TaskDir::Create(fs::path root) {
   for (const fs::path& dir : {root, root / "inputs", root / "outputs"}) {
     fs::create_directories(dir, error);
     if (error) {
-      return absl::InternalError(absl::StrCat("cannot create ", dir.string(), ": ", error.message()));
+      return absl::InternalError(
+          absl::StrCat("cannot create ", dir.string(), ": ", error.message()));
     }
   }
   return TaskDir(std::move(root));
@@ -100,7 +101,8 @@ absl::StatusOr<std::vector<std::string>> TaskDir::ListOutputs() const {
 absl::StatusOr<std::string> ReadFileToString(const fs::path& path) {
   std::ifstream in(path, std::ios::binary);
   if (!in) {
-    return absl::NotFoundError(absl::StrCat(path.string(), ": cannot open: ", std::strerror(errno)));
+    return absl::NotFoundError(
+        absl::StrCat(path.string(), ": cannot open: ", std::strerror(errno)));
   }
   std::ostringstream content;
   content << in.rdbuf();
@@ -124,7 +126,8 @@ absl::Status WriteFileAtomically(const fs::path& path, std::string_view content)
   std::error_code error;
   fs::rename(temporary, path, error);
   if (error) {
-    return absl::InternalError(absl::StrCat("cannot rename to ", path.string(), ": ", error.message()));
+    return absl::InternalError(
+        absl::StrCat("cannot rename to ", path.string(), ": ", error.message()));
   }
   return absl::OkStatus();
 }

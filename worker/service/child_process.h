@@ -18,14 +18,14 @@
 namespace citymesh::service {
 
 struct ChildSpec {
-  std::vector<std::string> argv;                 // argv[0] is the executable path
-  std::optional<uint64_t> memory_limit_bytes;    // RLIMIT_AS of the child
+  std::vector<std::string> argv;               // argv[0] is the executable path
+  std::optional<uint64_t> memory_limit_bytes;  // RLIMIT_AS of the child
 };
 
 struct ChildExit {
   bool signaled = false;
-  int exit_code = -1;  // when !signaled
-  int signal = 0;      // when signaled
+  int exit_code = -1;            // when !signaled
+  int signal = 0;                // when signaled
   std::string Describe() const;  // "exit code 2", "signal 9 (Killed)"
 };
 

@@ -24,8 +24,9 @@ Collected RunToEnd(ChildSpec spec) {
   absl::StatusOr<std::unique_ptr<ChildProcess>> child = ChildProcess::Start(spec);
   EXPECT_TRUE(child.ok()) << child.status();
   if (!child.ok()) return result;
-  while ((*child)->Pump(1000ms, [&](std::string_view l) { result.out.emplace_back(l); },
-                        [&](std::string_view l) { result.err.emplace_back(l); })) {
+  while ((*child)->Pump(
+      1000ms, [&](std::string_view l) { result.out.emplace_back(l); },
+      [&](std::string_view l) { result.err.emplace_back(l); })) {
   }
   result.exit = (*child)->Wait();
   return result;

@@ -13,11 +13,11 @@
 namespace citymesh::service {
 
 struct LeaseLoopOptions {
-  LeaseRequest lease;                            // who we are and what we can take
-  std::chrono::milliseconds idle_min{250};       // first wait after a 204
-  std::chrono::milliseconds idle_max{3'000};     // cap of the doubling waits after 204s
-  std::chrono::milliseconds error_max{10'000};   // cap of the waits while the server is down
-  bool once = false;                             // return after the first task
+  LeaseRequest lease;                           // who we are and what we can take
+  std::chrono::milliseconds idle_min{250};      // first wait after a 204
+  std::chrono::milliseconds idle_max{3'000};    // cap of the doubling waits after 204s
+  std::chrono::milliseconds error_max{10'000};  // cap of the waits while the server is down
+  bool once = false;                            // return after the first task
 };
 
 struct LeaseLoopResult {

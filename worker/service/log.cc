@@ -7,7 +7,8 @@ namespace citymesh::service {
 void InitJsonLogging(spdlog::level::level_enum level) {
   auto logger = spdlog::stderr_logger_mt("citymesh");
   // Time and level come from spdlog; the rest of the object is written by LogEvent.
-  logger->set_pattern(R"({"time":"%Y-%m-%dT%H:%M:%S.%fZ","level":"%l",%v})", spdlog::pattern_time_type::utc);
+  logger->set_pattern(R"({"time":"%Y-%m-%dT%H:%M:%S.%fZ","level":"%l",%v})",
+                      spdlog::pattern_time_type::utc);
   logger->set_level(level);
   logger->flush_on(spdlog::level::trace);
   spdlog::set_default_logger(logger);

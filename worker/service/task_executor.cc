@@ -37,11 +37,16 @@ std::optional<std::pair<double, std::string>> ParseProgressLine(std::string_view
 
 std::string_view OutcomeName(TaskOutcome outcome) {
   switch (outcome) {
-    case TaskOutcome::kCompleted: return "completed";
-    case TaskOutcome::kFailed: return "failed";
-    case TaskOutcome::kCancelled: return "cancelled";
-    case TaskOutcome::kLeaseLost: return "lease_lost";
-    case TaskOutcome::kAbandoned: return "abandoned";
+    case TaskOutcome::kCompleted:
+      return "completed";
+    case TaskOutcome::kFailed:
+      return "failed";
+    case TaskOutcome::kCancelled:
+      return "cancelled";
+    case TaskOutcome::kLeaseLost:
+      return "lease_lost";
+    case TaskOutcome::kAbandoned:
+      return "abandoned";
   }
   return "unknown";
 }
@@ -53,8 +58,9 @@ std::string StageFailureMessage(const ChildExit& exit, std::string_view last_std
   }
   std::string last(last_stderr_line);
   if (exit.signaled) {
-    return last.empty() ? absl::StrCat("stage crashed: ", exit.Describe())
-                        : absl::StrCat("stage crashed: ", exit.Describe(), "; last log line: ", last);
+    return last.empty()
+               ? absl::StrCat("stage crashed: ", exit.Describe())
+               : absl::StrCat("stage crashed: ", exit.Describe(), "; last log line: ", last);
   }
   return last.empty() ? absl::StrCat("stage failed with ", exit.Describe()) : last;
 }
@@ -77,7 +83,8 @@ absl::Status TaskExecutor::WithRetries(std::string_view what, Call&& call) {
     status = call();
     if (status.ok() || !IsTransient(status)) return status;
     LogEvent(spdlog::level::warn, "server unreachable, retrying",
-             {{"call", std::string(what)}, {"error", std::string(status.message())},
+             {{"call", std::string(what)},
+              {"error", std::string(status.message())},
               {"attempt", attempt}});
     std::this_thread::sleep_for(delay);
     delay = std::min(delay * 2, std::chrono::milliseconds(10'000));
@@ -88,10 +95,11 @@ absl::Status TaskExecutor::WithRetries(std::string_view what, Call&& call) {
 TaskOutcome TaskExecutor::ReportFailure(const core::Task& task, std::string_view message,
                                         bool retryable) {
   LogEvent(spdlog::level::warn, "task failed",
-           {{"task", task.id}, {"stage", task.stage}, {"message", std::string(message)},
+           {{"task", task.id},
+            {"stage", task.stage},
+            {"message", std::string(message)},
             {"retryable", retryable}});
-  absl::Status status =
-      WithRetries("fail", [&] { return api_.Fail(task, message, retryable); });
+  absl::Status status = WithRetries("fail", [&] { return api_.Fail(task, message, retryable); });
   if (status.code() == absl::StatusCode::kAborted) return TaskOutcome::kLeaseLost;
   if (!status.ok()) {
     LogEvent(spdlog::level::err, "could not report failure",
@@ -103,8 +111,12 @@ TaskOutcome TaskExecutor::ReportFailure(const core::Task& task, std::string_view
 TaskOutcome TaskExecutor::Run(const core::Task& task) {
   const Clock::time_point started = Clock::now();
   LogEvent(spdlog::level::info, "task leased",
-           {{"task", task.id}, {"job", task.job_id}, {"stage", task.stage},
-            {"index", task.index}, {"attempt", task.attempt}, {"inputs", task.inputs.size()}});
+           {{"task", task.id},
+            {"job", task.job_id},
+            {"stage", task.stage},
+            {"index", task.index},
+            {"attempt", task.attempt},
+            {"inputs", task.inputs.size()}});
   const auto heartbeat_interval = std::chrono::milliseconds(
       static_cast<int64_t>(std::max(0.05, task.heartbeat_interval_s) * 1000));
   Clock::time_point last_heartbeat = Clock::now();
@@ -178,12 +190,17 @@ TaskOutcome TaskExecutor::Run(const core::Task& task) {
       if (answer.cancel) return TaskOutcome::kCancelled;
     }
   }
-  if (absl::Status s = dir->WriteTask(task); !s.ok()) return ReportFailure(task, MessageOf(s), true);
+  if (absl::Status s = dir->WriteTask(task); !s.ok())
+    return ReportFailure(task, MessageOf(s), true);
 
   // 2. The stage, supervised.
   ChildSpec spec;
-  spec.argv = {options_.stage_executable.string(), "stage-exec", "--stage", task.stage,
-               "--task-dir", root.string()};
+  spec.argv = {options_.stage_executable.string(),
+               "stage-exec",
+               "--stage",
+               task.stage,
+               "--task-dir",
+               root.string()};
   if (options_.enable_test_stages) spec.argv.push_back("--enable-test-stages");
   spec.memory_limit_bytes = options_.memory_limit_bytes;
   absl::StatusOr<std::unique_ptr<ChildProcess>> child = ChildProcess::Start(spec);
@@ -210,8 +227,8 @@ TaskOutcome TaskExecutor::Run(const core::Task& task) {
   while (true) {
     auto until_heartbeat = std::chrono::duration_cast<std::chrono::milliseconds>(
         last_heartbeat + heartbeat_interval - Clock::now());
-    auto wait = std::clamp(until_heartbeat, std::chrono::milliseconds(0),
-                           std::chrono::milliseconds(200));
+    auto wait =
+        std::clamp(until_heartbeat, std::chrono::milliseconds(0), std::chrono::milliseconds(200));
     bool open = (*child)->Pump(wait, on_stdout, on_stderr);
     if (!exited_at && (*child)->TryWait()) exited_at = Clock::now();
     if (!open) break;
@@ -226,8 +243,8 @@ TaskOutcome TaskExecutor::Run(const core::Task& task) {
       if (answer.lease_lost || answer.cancel) {
         (*child)->KillGroup();
         killed_for = answer.lease_lost ? TaskOutcome::kLeaseLost : TaskOutcome::kCancelled;
-        LogEvent(spdlog::level::info, answer.lease_lost ? "lease lost, stage killed"
-                                                        : "task cancelled, stage killed",
+        LogEvent(spdlog::level::info,
+                 answer.lease_lost ? "lease lost, stage killed" : "task cancelled, stage killed",
                  {{"task", task.id}});
       }
     }
@@ -236,9 +253,9 @@ TaskOutcome TaskExecutor::Run(const core::Task& task) {
   (*child)->KillGroup();  // nothing of the stage may outlive it
   child->reset();
   double seconds = std::chrono::duration<double>(Clock::now() - started).count();
-  LogEvent(spdlog::level::info, "stage ended",
-           {{"task", task.id}, {"stage", task.stage}, {"exit", exit.Describe()},
-            {"seconds", seconds}});
+  LogEvent(
+      spdlog::level::info, "stage ended",
+      {{"task", task.id}, {"stage", task.stage}, {"exit", exit.Describe()}, {"seconds", seconds}});
 
   if (killed_for == TaskOutcome::kAbandoned) {
     ReportFailure(task, "worker shutting down: stage stopped", true);
@@ -248,17 +265,16 @@ TaskOutcome TaskExecutor::Run(const core::Task& task) {
   // The stage's last log lines (for validate: every problem found) go with one more heartbeat,
   // so the job log has them whether the stage succeeded or not.
   if (!pending.log.empty()) {
-    pending.message = exit.signaled || exit.exit_code != core::kStageOk ? "stage failed"
-                                                                        : "uploading outputs";
+    pending.message =
+        exit.signaled || exit.exit_code != core::kStageOk ? "stage failed" : "uploading outputs";
     HeartbeatAnswer answer = send_heartbeat();
     if (answer.lease_lost) return TaskOutcome::kLeaseLost;
     if (answer.cancel) return TaskOutcome::kCancelled;
   }
   if (exit.signaled || exit.exit_code != core::kStageOk) {
     bool retryable = exit.signaled || core::IsRetryableExitCode(exit.exit_code);
-    return ReportFailure(task,
-                         StageFailureMessage(exit, last_stderr_line, options_.memory_limit_bytes),
-                         retryable);
+    return ReportFailure(
+        task, StageFailureMessage(exit, last_stderr_line, options_.memory_limit_bytes), retryable);
   }
 
   // 3. Outputs and completion.
@@ -287,7 +303,9 @@ TaskOutcome TaskExecutor::Run(const core::Task& task) {
   if (status.code() == absl::StatusCode::kAborted) return TaskOutcome::kLeaseLost;
   if (!status.ok()) return ReportFailure(task, MessageOf(status), true);
   LogEvent(spdlog::level::info, "task completed",
-           {{"task", task.id}, {"stage", task.stage}, {"outputs", outputs.size()},
+           {{"task", task.id},
+            {"stage", task.stage},
+            {"outputs", outputs.size()},
             {"seconds", std::chrono::duration<double>(Clock::now() - started).count()}});
   return TaskOutcome::kCompleted;
 }

@@ -45,7 +45,8 @@ class FakeWorkerApi : public WorkerApi {
     if (it == inputs.end()) return absl::NotFoundError("no such input");
     return core::WriteFileAtomically(destination, it->second);
   }
-  absl::Status Upload(const core::Task&, const OutputFile& output, const fs::path& source) override {
+  absl::Status Upload(const core::Task&, const OutputFile& output,
+                      const fs::path& source) override {
     absl::StatusOr<std::string> bytes = core::ReadFileToString(source);
     if (!bytes.ok()) return bytes.status();
     if (api::Sha256Hex(*bytes) != output.sha256) return absl::InternalError("sha mismatch");
@@ -111,8 +112,8 @@ class TaskExecutorTest : public ::testing::Test {
   void AddInput(const std::string& name, const std::string& bytes, bool with_sha = true) {
     std::string href = "/v1/worker/tasks/task-1/inputs/" + name;
     api_.inputs[href] = bytes;
-    task_.inputs.push_back({name, href, with_sha ? api::Sha256Hex(bytes) : "", 
-                            static_cast<int64_t>(bytes.size())});
+    task_.inputs.push_back(
+        {name, href, with_sha ? api::Sha256Hex(bytes) : "", static_cast<int64_t>(bytes.size())});
   }
   TaskOutcome Run() {
     TaskExecutor executor(api_, options_, &abandon_);
@@ -234,7 +235,8 @@ TEST_F(TaskExecutorTest, ValidateOfABadManifestNamesTheField) {
 
 TEST(StageFailureMessage, DescribesEachEnding) {
   ChildExit oom{.signaled = false, .exit_code = 3};
-  EXPECT_EQ(StageFailureMessage(oom, "whatever", 1000), "stage exceeded memory limit of 1000 bytes");
+  EXPECT_EQ(StageFailureMessage(oom, "whatever", 1000),
+            "stage exceeded memory limit of 1000 bytes");
   ChildExit plain{.signaled = false, .exit_code = 1};
   EXPECT_EQ(StageFailureMessage(plain, "", std::nullopt), "stage failed with exit code 1");
   EXPECT_EQ(StageFailureMessage(plain, "disk full", std::nullopt), "disk full");

@@ -24,8 +24,8 @@ std::string DescribeAnswer(const api::HttpResponse& response) {
 
 absl::Status StatusOfAnswer(std::string_view call, const api::HttpResponse& response) {
   if (response.status >= 200 && response.status < 300) return absl::OkStatus();
-  std::string message = absl::StrCat(absl::string_view(call.data(), call.size()), ": ",
-                                     DescribeAnswer(response));
+  std::string message =
+      absl::StrCat(absl::string_view(call.data(), call.size()), ": ", DescribeAnswer(response));
   if (response.status == 409) return absl::AbortedError(message);
   if (response.status >= 500) return absl::UnavailableError(message);
   if (response.status == 401 || response.status == 403) {
@@ -87,9 +87,9 @@ absl::StatusOr<HeartbeatAnswer> HttpWorkerApi::Heartbeat(const core::Task& task,
                          {"progress", request.progress},
                          {"message", request.message},
                          {"log", request.log}};
-  absl::StatusOr<api::HttpResponse> response = client_.Request(
-      "POST", TaskTarget(task, "heartbeat"),
-      body.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace));
+  absl::StatusOr<api::HttpResponse> response =
+      client_.Request("POST", TaskTarget(task, "heartbeat"),
+                      body.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace));
   if (!response.ok()) return response.status();
   HeartbeatAnswer answer;
   if (response->status == 409) {
@@ -127,21 +127,19 @@ absl::Status HttpWorkerApi::Complete(const core::Task& task, const nlohmann::jso
   for (const OutputFile& output : outputs) {
     listed.push_back({{"name", output.name}, {"sha256", output.sha256}, {"size", output.size}});
   }
-  absl::StatusOr<api::HttpResponse> response = PostJson(
-      TaskTarget(task, "complete"),
-      {{"lease_id", task.lease_id}, {"summary", summary}, {"outputs", std::move(listed)}});
+  absl::StatusOr<api::HttpResponse> response =
+      PostJson(TaskTarget(task, "complete"),
+               {{"lease_id", task.lease_id}, {"summary", summary}, {"outputs", std::move(listed)}});
   if (!response.ok()) return response.status();
   return StatusOfAnswer("complete", *response);
 }
 
-absl::Status HttpWorkerApi::Fail(const core::Task& task, std::string_view message,
-                                 bool retryable) {
-  absl::StatusOr<api::HttpResponse> response =
-      client_.Request("POST", TaskTarget(task, "fail"),
-                      nlohmann::json{{"lease_id", task.lease_id},
-                                     {"message", std::string(message)},
-                                     {"retryable", retryable}}
-                          .dump(-1, ' ', false, nlohmann::json::error_handler_t::replace));
+absl::Status HttpWorkerApi::Fail(const core::Task& task, std::string_view message, bool retryable) {
+  absl::StatusOr<api::HttpResponse> response = client_.Request(
+      "POST", TaskTarget(task, "fail"),
+      nlohmann::json{
+          {"lease_id", task.lease_id}, {"message", std::string(message)}, {"retryable", retryable}}
+          .dump(-1, ' ', false, nlohmann::json::error_handler_t::replace));
   if (!response.ok()) return response.status();
   return StatusOfAnswer("fail", *response);
 }

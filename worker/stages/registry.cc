@@ -90,8 +90,8 @@ absl::StatusOr<nlohmann::json> RunTestingSleepStage(const core::StageContext& co
   if (!summary.ok()) return summary.status();
   nlohmann::json json = summary->ToJson();
   // One small artifact per task, so output upload and fan-out are exercised too.
-  absl::StatusOr<std::filesystem::path> output = context.dir.OutputPath(
-      absl::StrCat("testing/sleep-", context.task.index, ".json"));
+  absl::StatusOr<std::filesystem::path> output =
+      context.dir.OutputPath(absl::StrCat("testing/sleep-", context.task.index, ".json"));
   if (!output.ok()) return output.status();
   if (absl::Status s = core::WriteFileAtomically(*output, json.dump(2)); !s.ok()) return s;
   return json;

@@ -32,9 +32,10 @@ int RunStageExec(const StageRegistry& registry, std::string_view stage_name,
                  const std::filesystem::path& task_dir, Progress& progress) {
   const RegisteredStage* stage = registry.Find(stage_name);
   if (stage == nullptr) {
-    return Fail(core::kStageUsageError,
-                absl::StrCat("unknown stage '", absl::string_view(stage_name.data(), stage_name.size()),
-                             "' (this worker runs: ", absl::StrJoin(registry.Names(), ", "), ")"));
+    return Fail(
+        core::kStageUsageError,
+        absl::StrCat("unknown stage '", absl::string_view(stage_name.data(), stage_name.size()),
+                     "' (this worker runs: ", absl::StrJoin(registry.Names(), ", "), ")"));
   }
   core::TaskDir dir(task_dir);
   absl::StatusOr<core::Task> task = dir.ReadTask();

@@ -29,21 +29,23 @@ absl::StatusOr<TestingSleepOptions> TestingSleepOptionsFromJson(const nlohmann::
   auto number = [&](const char* key, auto& out) -> absl::Status {
     auto it = testing.find(key);
     if (it == testing.end() || it->is_null()) return absl::OkStatus();
-    if (!it->is_number()) return absl::InvalidArgumentError(absl::StrCat("testing.", key, " must be a number"));
+    if (!it->is_number())
+      return absl::InvalidArgumentError(absl::StrCat("testing.", key, " must be a number"));
     out = it->get<std::remove_reference_t<decltype(out)>>();
     return absl::OkStatus();
   };
   auto flag = [&](const char* key, bool& out) -> absl::Status {
     auto it = testing.find(key);
     if (it == testing.end() || it->is_null()) return absl::OkStatus();
-    if (!it->is_boolean()) return absl::InvalidArgumentError(absl::StrCat("testing.", key, " must be a boolean"));
+    if (!it->is_boolean())
+      return absl::InvalidArgumentError(absl::StrCat("testing.", key, " must be a boolean"));
     out = it->get<bool>();
     return absl::OkStatus();
   };
-  for (absl::Status s : {number("seconds", options.seconds), number("memory_mb", options.memory_mb),
-                         number("fail_attempts", options.fail_attempts),
-                         flag("crash", options.crash),
-                         flag("fail_data_error", options.fail_as_data_error)}) {
+  for (absl::Status s :
+       {number("seconds", options.seconds), number("memory_mb", options.memory_mb),
+        number("fail_attempts", options.fail_attempts), flag("crash", options.crash),
+        flag("fail_data_error", options.fail_as_data_error)}) {
     if (!s.ok()) return s;
   }
   if (auto it = testing.find("fail"); it != testing.end() && !it->is_null()) {
@@ -76,7 +78,7 @@ absl::StatusOr<TestingSleepSummary> RunTestingSleep(const TestingSleepOptions& o
   std::unique_ptr<char[]> memory;
   if (options.memory_mb > 0) {
     const size_t bytes = static_cast<size_t>(options.memory_mb) << 20;
-    memory.reset(new char[bytes]);  // std::bad_alloc under the worker's RLIMIT_AS
+    memory.reset(new char[bytes]);           // std::bad_alloc under the worker's RLIMIT_AS
     std::memset(memory.get(), 0x5a, bytes);  // touch every page so the memory is really used
     summary.allocated_mb = options.memory_mb;
   }
@@ -89,14 +91,14 @@ absl::StatusOr<TestingSleepSummary> RunTestingSleep(const TestingSleepOptions& o
   while (Clock::now() - start < total) {
     std::this_thread::sleep_for(std::chrono::milliseconds(100));
     double done = std::chrono::duration<double>(Clock::now() - start) / total;
-    progress.Report(done, absl::StrCat("testing_sleep: ", static_cast<int>(std::min(done, 1.0) * 100),
-                                       " %"));
+    progress.Report(
+        done, absl::StrCat("testing_sleep: ", static_cast<int>(std::min(done, 1.0) * 100), " %"));
   }
   summary.slept_s = std::chrono::duration<double>(Clock::now() - start).count();
 
   if (options.crash) std::abort();
-  const bool fail_now =
-      options.fail_message && (options.fail_attempts == 0 || inputs.attempt <= options.fail_attempts);
+  const bool fail_now = options.fail_message &&
+                        (options.fail_attempts == 0 || inputs.attempt <= options.fail_attempts);
   if (fail_now) {
     return options.fail_as_data_error ? absl::InvalidArgumentError(*options.fail_message)
                                       : absl::InternalError(*options.fail_message);

@@ -3,11 +3,10 @@
 #include <chrono>
 #include <fstream>
 #include <map>
-#include <set>
-#include <sstream>
-
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <set>
+#include <sstream>
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/match.h"
@@ -88,7 +87,6 @@ cv::Mat Decode(const std::string& data) {
 
 std::string SizeText(int width, int height) { return absl::StrCat(width, "x", height); }
 
-
 }  // namespace
 
 absl::Status ValidateOptions::Check() const {
@@ -117,8 +115,11 @@ nlohmann::json ValidateSummary::ToJson() const {
       {"sensors", sensors},
       {"images", images},
       {"masks", masks},
-      {"gcps", {{"total", gcps}, {"control", control_gcps}, {"check", check_gcps},
-                {"observations", gcp_observations}}},
+      {"gcps",
+       {{"total", gcps},
+        {"control", control_gcps},
+        {"check", check_gcps},
+        {"observations", gcp_observations}}},
       {"images_per_platform", images_per_platform},
       {"images_per_sensor", images_per_sensor},
       {"bytes_read", bytes_read},
@@ -153,10 +154,9 @@ absl::StatusOr<ReferenceSummary> ReadPlyHeader(const fs::path& path,
   int64_t vertex_bytes = 0;  // bytes of one vertex in a binary file; -1 when not computable
   int64_t other_element_bytes = 0;
   static const std::map<std::string, int, std::less<>> kTypeBytes = {
-      {"char", 1},   {"uchar", 1},  {"int8", 1},    {"uint8", 1},   {"short", 2},
-      {"ushort", 2}, {"int16", 2},  {"uint16", 2},  {"int", 4},     {"uint", 4},
-      {"int32", 4},  {"uint32", 4}, {"float", 4},   {"float32", 4}, {"double", 8},
-      {"float64", 8}};
+      {"char", 1},  {"uchar", 1},   {"int8", 1},   {"uint8", 1},  {"short", 2}, {"ushort", 2},
+      {"int16", 2}, {"uint16", 2},  {"int", 4},    {"uint", 4},   {"int32", 4}, {"uint32", 4},
+      {"float", 4}, {"float32", 4}, {"double", 8}, {"float64", 8}};
   int64_t current_count = 0;
   int64_t* current_bytes = nullptr;
   for (int lines = 0; lines < 10000 && std::getline(in, line); ++lines) {
@@ -185,14 +185,17 @@ absl::StatusOr<ReferenceSummary> ReadPlyHeader(const fs::path& path,
       current_count = count;
     } else if (words[0] == "property") {
       if (words.size() >= 2 && words[1] == "list") {
-        if (in_vertex) vertex_bytes = -1;
-        else if (current_count > 0) other_element_bytes = -1;
+        if (in_vertex)
+          vertex_bytes = -1;
+        else if (current_count > 0)
+          other_element_bytes = -1;
         continue;
       }
       auto type = words.size() >= 3 ? kTypeBytes.find(words[1]) : kTypeBytes.end();
       if (type == kTypeBytes.end()) return bad(absl::StrCat("bad property line \"", line, "\""));
       if (current_bytes != nullptr && *current_bytes >= 0) *current_bytes += type->second;
-      if (!in_vertex && other_element_bytes >= 0) other_element_bytes += type->second * current_count;
+      if (!in_vertex && other_element_bytes >= 0)
+        other_element_bytes += type->second * current_count;
     } else if (words[0] == "end_header") {
       ended = true;
       break;
@@ -312,7 +315,8 @@ ValidateSummary InspectBlock(const ValidateOptions& options, const ValidateInput
     const api::Image& image = block.images[i];
     progress.Report(static_cast<double>(i) / total_steps,
                     absl::StrCat("image ", i + 1, "/", block.images.size(), ": ", image.file));
-    const api::Sensor* sensor = sensor_by_id.count(image.sensor) ? sensor_by_id[image.sensor] : nullptr;
+    const api::Sensor* sensor =
+        sensor_by_id.count(image.sensor) ? sensor_by_id[image.sensor] : nullptr;
     if (sensor == nullptr) {  // ParseBlock rejects this; kept so a change there cannot crash us
       issues.Error(absl::StrCat("/images/", i, "/sensor"),
                    absl::StrCat("/images/", i, "/sensor: unknown sensor '", image.sensor, "'"));
@@ -352,10 +356,10 @@ ValidateSummary InspectBlock(const ValidateOptions& options, const ValidateInput
       continue;
     }
     if (decoded.cols != sensor->width || decoded.rows != sensor->height) {
-      issues.Error(image.file, absl::StrCat(image.file, ": image is ",
-                                            SizeText(decoded.cols, decoded.rows), " pixels but sensor '",
-                                            sensor->id, "' is ",
-                                            SizeText(sensor->width, sensor->height)));
+      issues.Error(image.file,
+                   absl::StrCat(image.file, ": image is ", SizeText(decoded.cols, decoded.rows),
+                                " pixels but sensor '", sensor->id, "' is ",
+                                SizeText(sensor->width, sensor->height)));
     }
   }
   for (const auto& [mask, users] : mask_users) {
@@ -416,21 +420,22 @@ ValidateSummary InspectBlock(const ValidateOptions& options, const ValidateInput
       }
       if (!(observation.u >= 0 && observation.u <= sensor->width && observation.v >= 0 &&
             observation.v <= sensor->height)) {
-        issues.Error(where, absl::StrCat(where, ": GCP '", gcp.id, "' observation (",
-                                         observation.u, ", ", observation.v, ") lies outside ",
-                                         observation.image, " (",
-                                         SizeText(sensor->width, sensor->height), ")"));
+        issues.Error(where, absl::StrCat(where, ": GCP '", gcp.id, "' observation (", observation.u,
+                                         ", ", observation.v, ") lies outside ", observation.image,
+                                         " (", SizeText(sensor->width, sensor->height), ")"));
         continue;
       }
       ++valid_observations;
     }
     if (gcp.observations.empty()) {
-      issues.Error(pointer, absl::StrCat(pointer, ": GCP '", gcp.id, "' is not observed in any image"));
+      issues.Error(pointer,
+                   absl::StrCat(pointer, ": GCP '", gcp.id, "' is not observed in any image"));
     } else if (gcp.role == api::GcpRole::kControl &&
                valid_observations < options.min_control_observations) {
-      issues.Warning(pointer, absl::StrCat(pointer, ": control GCP '", gcp.id, "' has ",
-                                           valid_observations, " observation(s); bundle adjustment needs at least ",
-                                           options.min_control_observations));
+      issues.Warning(pointer,
+                     absl::StrCat(pointer, ": control GCP '", gcp.id, "' has ", valid_observations,
+                                  " observation(s); bundle adjustment needs at least ",
+                                  options.min_control_observations));
     }
   }
 
@@ -447,9 +452,9 @@ ValidateSummary InspectBlock(const ValidateOptions& options, const ValidateInput
       issues.Error(file, std::string(reference.status().message()));
     }
   }
-  progress.Report(1, absl::StrCat("validated ", block.images.size(), " images: ",
-                                  summary.error_count, " errors, ", summary.warning_count,
-                                  " warnings"));
+  progress.Report(1,
+                  absl::StrCat("validated ", block.images.size(), " images: ", summary.error_count,
+                               " errors, ", summary.warning_count, " warnings"));
   return finish();
 }
 

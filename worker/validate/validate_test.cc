@@ -4,7 +4,6 @@
 
 #include <filesystem>
 #include <fstream>
-
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 
@@ -26,7 +25,8 @@ constexpr int kWidth = 64, kHeight = 48;
 
 void WriteBytes(const fs::path& path, std::string_view bytes) {
   fs::create_directories(path.parent_path());
-  std::ofstream(path, std::ios::binary).write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
+  std::ofstream(path, std::ios::binary)
+      .write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
 }
 
 std::string ReadBytes(const fs::path& path) {
@@ -82,8 +82,8 @@ class ValidateTest : public ::testing::Test {
                "ply\nformat ascii 1.0\ncomment test\nelement vertex 2\nproperty double x\n"
                "property double y\nproperty double z\nend_header\n0 0 0\n1 1 1\n");
     auto sensor = [](std::string id, std::string platform) {
-      return nlohmann::json{{"id", id},       {"platform", platform}, {"width", kWidth},
-                            {"height", kHeight}, {"fx", 50.0},          {"fy", 50.0},
+      return nlohmann::json{{"id", id},           {"platform", platform}, {"width", kWidth},
+                            {"height", kHeight},  {"fx", 50.0},           {"fy", 50.0},
                             {"cx", kWidth / 2.0}, {"cy", kHeight / 2.0}};
     };
     nlohmann::json mms = sensor("mms-front", "mms");
@@ -194,7 +194,8 @@ TEST_F(ValidateTest, WrongSha256) {
   block_["images"][0]["sha256"] = std::string(64, 'a');
   ValidateSummary summary = Inspect();
   EXPECT_EQ(summary.error_count, 1);
-  EXPECT_THAT(summary.errors, Contains(IssueIs("images/uav/0000.jpg", "differs from the manifest's aaaa")));
+  EXPECT_THAT(summary.errors,
+              Contains(IssueIs("images/uav/0000.jpg", "differs from the manifest's aaaa")));
   options_.verify_sha256 = false;
   EXPECT_TRUE(Inspect().ok());
 }
