@@ -2,7 +2,8 @@
 # Add a migration by adding NNNN_name.sql here; never edit a migration that has been released.
 set(CITYMESH_MIGRATIONS
   0001_initial.sql
-  0002_token_labels.sql)
+  0002_token_labels.sql
+  0003_upload_header_sha.sql)
 
 add_citymesh_library(citymesh_schema
   SOURCES migrations.cc

@@ -19,3 +19,9 @@ endif()
 if(TARGET citymesh_api)
   include(${CMAKE_CURRENT_SOURCE_DIR}/app/CMakeLists.txt)
 endif()
+
+if(TARGET citymesh_server_app)
+  add_citymesh_executable(citymesh-server
+    SOURCES main.cc
+    DEPS citymesh_server_app CLI11::CLI11 spdlog::spdlog Threads::Threads)
+endif()

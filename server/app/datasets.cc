@@ -383,6 +383,7 @@ class FileUploadSink : public BodySink {
   bool whole_file = false;     // no Content-Range: the body is the file
   std::optional<std::string> expected_sha256;
   bool hash_from_start = false;  // the hasher sees every byte of the file
+  bool expected_from_header = false;  // expected_sha256 came from X-Content-SHA256
 
   absl::Status Write(const char* data, size_t size) override {
     received_ += static_cast<int64_t>(size);
@@ -493,6 +494,14 @@ class FileUploadSink : public BodySink {
             c.Prepare("UPDATE files SET stored_bytes = 0 WHERE dataset_id = ? AND path = ?")
                 .BindAll(id_, path_)
                 .Run();
+            // A hash that came with a request (not from the manifest) was wrong or the data
+            // was: either way the next attempt starts without it.
+            if (expected_from_header) {
+              c.Prepare(
+                   "UPDATE files SET header_sha256 = NULL WHERE dataset_id = ? AND path = ?")
+                  .BindAll(id_, path_)
+                  .Run();
+            }
             return absl::OkStatus();
           })
           .IgnoreError();
@@ -576,19 +585,22 @@ absl::StatusOr<std::unique_ptr<BodySink>> Datasets::OpenFileUpload(const std::st
   auto sink = std::make_unique<FileUploadSink>(*this, id, path, key);
   std::string dataset_status;
   bool complete = false;
+  bool manifest_has_sha = false;
   std::optional<std::string> expected;
   std::optional<int64_t> size;
   absl::Status checked = store_.Read([&](Conn& c) -> absl::Status {
     if (absl::Status owned = CheckOwned(c, tenant, id, &dataset_status); !owned.ok()) return owned;
     auto s = c.Prepare(
-                  "SELECT expected_sha256, size, stored_bytes, complete, sha256 FROM files WHERE "
-                  "dataset_id = ? AND path = ?")
+                  "SELECT expected_sha256, size, stored_bytes, complete, sha256, header_sha256 "
+                  "FROM files WHERE dataset_id = ? AND path = ?")
                  .BindAll(id, path);
     if (!s.Step()) {
       return HttpError(404, "unknown-file",
                        Cat("'", path, "' is not a file of this dataset's manifest"), path);
     }
     expected = s.OptText(0);
+    manifest_has_sha = expected.has_value();
+    if (!header_sha) header_sha = s.OptText(5);  // announced by an earlier chunk
     size = s.OptInt(1);
     sink->stored = s.Int(2);
     complete = s.Int(3) == 1;
@@ -642,6 +654,7 @@ absl::StatusOr<std::unique_ptr<BodySink>> Datasets::OpenFileUpload(const std::st
   sink->whole_file = !range;
   if (range) sink->body_length = range->end - range->start + 1;
   sink->expected_sha256 = expected ? expected : header_sha;
+  sink->expected_from_header = !manifest_has_sha && header_sha.has_value();
   sink->hash_from_start = sink->stored == 0;
   if (range && sink->stored > range->end + 1) sink->skip = range->end - range->start + 1;
 
@@ -653,16 +666,14 @@ absl::StatusOr<std::unique_ptr<BodySink>> Datasets::OpenFileUpload(const std::st
   if (::ftruncate(sink->fd, sink->stored) != 0) {
     return absl::InternalError(Cat("truncating ", part.string()));
   }
-  if (!header_sha && !expected) sink->expected_sha256 = std::nullopt;
-  if (header_sha && !expected) {
-    store_
-        .Write([&](Conn& c) {
-          c.Prepare("UPDATE files SET expected_sha256 = ? WHERE dataset_id = ? AND path = ?")
-              .BindAll(*header_sha, id, path)
-              .Run();
-          return absl::OkStatus();
-        })
-        .IgnoreError();
+  if (header_sha && !manifest_has_sha) {
+    absl::Status noted = store_.Write([&](Conn& c) {
+      c.Prepare("UPDATE files SET header_sha256 = ? WHERE dataset_id = ? AND path = ?")
+          .BindAll(*header_sha, id, path)
+          .Run();
+      return absl::OkStatus();
+    });
+    if (!noted.ok()) return noted;
   }
   return std::unique_ptr<BodySink>(std::move(sink));
 }

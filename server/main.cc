@@ -1,0 +1,329 @@
+// citymesh-server: the HTTP job server (DESIGN.md §5).
+//
+//   citymesh-server [serve] --data DIR --listen ADDR:PORT [--local-workers N] [--config F]
+//                   [--enable-test-stages]
+//   citymesh-server token create --data DIR --tenant T [--worker] [--label L]
+#include <signal.h>
+#include <sys/prctl.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <CLI/CLI.hpp>
+#include <atomic>
+#include <chrono>
+#include <filesystem>
+#include <iostream>
+#include <spdlog/sinks/stdout_sinks.h>
+#include <spdlog/spdlog.h>
+#include <thread>
+#include <vector>
+
+#include "nlohmann/json.hpp"
+#include "server/app/auth.h"
+#include "server/app/router.h"
+#include "server/http/listener.h"
+#include "server/store/blob.h"
+#include "server/store/strings.h"
+
+namespace citymesh::server {
+namespace {
+namespace fs = std::filesystem;
+
+// One JSON object per line on stderr: {"time", "level", "msg", ...fields}.
+void SetUpLogging() {
+  auto logger = spdlog::stderr_logger_mt("citymesh-server");
+  logger->set_pattern("{\"time\":\"%Y-%m-%dT%H:%M:%S.%eZ\",\"level\":\"%l\",%v}",
+                      spdlog::pattern_time_type::utc);
+  spdlog::set_default_logger(logger);
+  spdlog::flush_on(spdlog::level::info);
+}
+
+void Log(spdlog::level::level_enum level, const std::string& message,
+         const nlohmann::json& fields = nlohmann::json::object()) {
+  std::string text = "\"msg\":" + nlohmann::json(message).dump();
+  for (const auto& [key, value] : fields.items()) {
+    text += "," + nlohmann::json(key).dump() + ":" + value.dump();
+  }
+  spdlog::log(level, "{}", text);
+}
+
+fs::path SelfDirectory() {
+  std::error_code ec;
+  fs::path self = fs::read_symlink("/proc/self/exe", ec);
+  return ec ? fs::current_path() : self.parent_path();
+}
+
+struct LocalWorker {
+  pid_t pid = -1;
+  std::chrono::steady_clock::time_point started;
+  int restarts = 0;
+};
+
+pid_t SpawnWorker(const fs::path& binary, const std::vector<std::string>& args,
+                  const sigset_t& original_mask) {
+  pid_t pid = fork();
+  if (pid != 0) return pid;
+  // Child: die with the server (kill -9 included), so a restarted server never finds a second
+  // set of workers polling it.
+  prctl(PR_SET_PDEATHSIG, SIGTERM);
+  sigprocmask(SIG_SETMASK, &original_mask, nullptr);
+  std::vector<char*> argv;
+  std::string program = binary.string();
+  argv.push_back(program.data());
+  std::vector<std::string> copy = args;
+  for (auto& a : copy) argv.push_back(a.data());
+  argv.push_back(nullptr);
+  execv(program.c_str(), argv.data());
+  std::fprintf(stderr, "citymesh-server: cannot start %s: %s\n", program.c_str(),
+               std::strerror(errno));
+  _exit(127);
+}
+
+int Serve(const std::string& data_dir, const std::string& listen, int local_workers,
+          const std::string& config_path, bool enable_test_stages) {
+  ServerConfig config;
+  config.enable_test_stages = enable_test_stages;
+  if (!config_path.empty()) {
+    if (absl::Status loaded = LoadConfigFile(config_path, config); !loaded.ok()) {
+      Log(spdlog::level::err, std::string(loaded.message()));
+      return 2;
+    }
+  }
+  size_t colon = listen.rfind(':');
+  if (colon == std::string::npos) {
+    Log(spdlog::level::err, "--listen must be ADDR:PORT, e.g. 127.0.0.1:8080 or 127.0.0.1:0");
+    return 2;
+  }
+  std::string address = listen.substr(0, colon);
+  if (address.size() >= 2 && address.front() == '[' && address.back() == ']') {
+    address = address.substr(1, address.size() - 2);
+  }
+  int port = 0;
+  try {
+    port = std::stoi(listen.substr(colon + 1));
+  } catch (...) {
+    port = -1;
+  }
+  if (port < 0 || port > 65535) {
+    Log(spdlog::level::err, "--listen: the port must be 0..65535");
+    return 2;
+  }
+
+  // Signals are taken by the main thread alone (sigtimedwait below); every other thread,
+  // created after this, inherits the blocked mask.
+  sigset_t signals, original_mask;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGTERM);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGCHLD);
+  pthread_sigmask(SIG_BLOCK, &signals, &original_mask);
+  signal(SIGPIPE, SIG_IGN);
+
+  auto app = App::Open(data_dir, config);
+  if (!app.ok()) {
+    Log(spdlog::level::err, "cannot open the data directory",
+        {{"data", data_dir}, {"error", std::string((app.status().message()))}});
+    return 1;
+  }
+
+  HttpServerOptions options;
+  unsigned cores = std::max(2u, std::thread::hardware_concurrency());
+  options.io_threads = config.io_threads > 0 ? config.io_threads : static_cast<int>(cores);
+  options.blocking_threads = std::max(4, options.io_threads * 2);
+  options.max_header_bytes = static_cast<uint32_t>(config.max_header_bytes);
+  options.header_timeout = std::chrono::seconds(config.header_timeout_seconds);
+  options.idle_timeout = std::chrono::seconds(config.idle_timeout_seconds);
+  options.body_timeout = std::chrono::seconds(config.body_timeout_seconds);
+  HttpServer server(**app, options);
+  auto bound = server.Listen(address, static_cast<uint16_t>(port));
+  if (!bound.ok()) {
+    Log(spdlog::level::err, std::string(bound.status().message()));
+    return 1;
+  }
+  server.Start();
+  std::string host = address == "0.0.0.0" ? "127.0.0.1" : address == "::" ? "[::1]" : address;
+  if (host.find(':') != std::string::npos && host.front() != '[') host = "[" + host + "]";
+  std::string url = Cat("http://", host, ":", *bound);
+  fs::path server_json = fs::path(data_dir) / "server.json";
+  if (absl::Status w = WriteFileAtomically(
+          server_json, nlohmann::json{{"url", url}, {"pid", getpid()}}.dump() + "\n");
+      !w.ok()) {
+    Log(spdlog::level::err, std::string(w.message()));
+    return 1;
+  }
+  Log(spdlog::level::info, "listening",
+      {{"url", url}, {"data", data_dir}, {"io_threads", options.io_threads},
+       {"lease_seconds", config.lease_seconds}, {"max_attempts", config.max_attempts},
+       {"test_stages", enable_test_stages}});
+
+  // Expired leases are re-queued even when no worker asks for work.
+  std::atomic<bool> stopping{false};
+  std::thread reaper([&] {
+    while (!stopping) {
+      if (absl::Status reaped = (*app)->scheduler().ReapExpiredLeases(); !reaped.ok()) {
+        Log(spdlog::level::warn, "re-queueing expired leases failed",
+            {{"error", std::string(reaped.message())}});
+      }
+      for (int i = 0; i < 5 && !stopping; ++i) {
+        std::this_thread::sleep_for(std::chrono::milliseconds(100));
+      }
+    }
+  });
+
+  std::vector<LocalWorker> workers(static_cast<size_t>(std::max(0, local_workers)));
+  fs::path worker_binary = SelfDirectory() / "citymesh-worker";
+  std::vector<std::string> worker_args;
+  if (!workers.empty()) {
+    auto token = CreateToken((*app)->store(), "local", TokenKind::kWorker, "local workers");
+    if (!token.ok()) {
+      Log(spdlog::level::err, "cannot create the local worker token",
+          {{"error", std::string(token.status().message())}});
+      workers.clear();
+    } else {
+      worker_args = {"--server", url, "--token", *token};
+      if (enable_test_stages) worker_args.push_back("--enable-test-stages");
+    }
+  }
+  auto start_worker = [&](LocalWorker& w) {
+    w.pid = SpawnWorker(worker_binary, worker_args, original_mask);
+    w.started = std::chrono::steady_clock::now();
+    Log(spdlog::level::info, "local worker started",
+        {{"pid", w.pid}, {"binary", worker_binary.string()}, {"restarts", w.restarts}});
+  };
+  for (auto& w : workers) start_worker(w);
+
+  int exit_code = 0;
+  for (;;) {
+    timespec timeout{0, 250'000'000};
+    int sig = sigtimedwait(&signals, nullptr, &timeout);
+    if (sig == SIGTERM || sig == SIGINT) {
+      Log(spdlog::level::info, "shutting down", {{"signal", sig == SIGTERM ? "SIGTERM" : "SIGINT"}});
+      break;
+    }
+    // Supervise the local workers: restart any that died (with a pause if it keeps dying).
+    for (auto& w : workers) {
+      if (w.pid > 0) {
+        int status = 0;
+        pid_t done = waitpid(w.pid, &status, WNOHANG);
+        if (done == w.pid) {
+          Log(spdlog::level::warn, "local worker exited",
+              {{"pid", w.pid},
+               {"exit", WIFEXITED(status) ? WEXITSTATUS(status) : -1},
+               {"signal", WIFSIGNALED(status) ? WTERMSIG(status) : 0}});
+          w.pid = -1;
+        }
+      }
+      if (w.pid < 0) {
+        auto since = std::chrono::steady_clock::now() - w.started;
+        if (w.restarts == 0 || since > std::chrono::seconds(std::min(30, 1 << std::min(w.restarts, 5)))) {
+          ++w.restarts;
+          start_worker(w);
+        }
+      }
+    }
+  }
+
+  // Graceful: workers first (they may be uploading), then the listener, then the store.
+  for (auto& w : workers) {
+    if (w.pid > 0) kill(w.pid, SIGTERM);
+  }
+  auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
+  for (auto& w : workers) {
+    while (w.pid > 0) {
+      int status = 0;
+      pid_t done = waitpid(w.pid, &status, WNOHANG);
+      if (done == w.pid || done < 0) {
+        w.pid = -1;
+        break;
+      }
+      if (std::chrono::steady_clock::now() > deadline) {
+        kill(w.pid, SIGKILL);
+        waitpid(w.pid, &status, 0);
+        w.pid = -1;
+        break;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
+  }
+  stopping = true;
+  reaper.join();
+  server.Stop();
+  std::error_code ec;
+  fs::remove(server_json, ec);
+  Log(spdlog::level::info, "stopped");
+  return exit_code;
+}
+
+int TokenCreate(const std::string& data_dir, const std::string& tenant, bool worker,
+                const std::string& label) {
+  if (!fs::is_directory(data_dir)) {
+    std::cerr << "citymesh-server token create: --data " << data_dir << " is not a directory\n";
+    return 2;
+  }
+  auto store = Store::Open((BlobLayout(data_dir).DatabasePath()).string());
+  if (!store.ok()) {
+    std::cerr << "citymesh-server token create: " << store.status().message() << "\n";
+    return 1;
+  }
+  auto token = CreateToken(**store, tenant, worker ? TokenKind::kWorker : TokenKind::kUser, label);
+  if (!token.ok()) {
+    std::cerr << "citymesh-server token create: " << token.status().message() << "\n";
+    return 2;
+  }
+  std::cout << *token << std::endl;
+  return 0;
+}
+
+}  // namespace
+}  // namespace citymesh::server
+
+int main(int argc, char** argv) {
+  using namespace citymesh::server;
+  std::vector<std::string> args(argv + 1, argv + argc);
+  if (!args.empty() && args[0] == "token") {
+    CLI::App cli{"citymesh-server token: manage bearer tokens"};
+    cli.require_subcommand(1);
+    auto* create = cli.add_subcommand("create", "print a new token on stdout (works while the "
+                                                "server runs)");
+    std::string data, tenant, label;
+    bool worker = false;
+    create->add_option("--data", data, "the server's data directory")->required();
+    create->add_option("--tenant", tenant, "tenant the token belongs to (created if new)")
+        ->required();
+    create->add_flag("--worker", worker, "a worker token (reaches only /v1/worker/*)");
+    create->add_option("--label", label, "free text stored with the token");
+    std::vector<std::string> rest(args.begin() + 1, args.end());
+    std::reverse(rest.begin(), rest.end());
+    try {
+      cli.parse(rest);
+    } catch (const CLI::ParseError& e) {
+      return cli.exit(e);
+    }
+    return TokenCreate(data, tenant, worker, label);
+  }
+  if (!args.empty() && args[0] == "serve") args.erase(args.begin());
+  CLI::App cli{"citymesh-server: the citymesh HTTP job server"};
+  std::string data, listen = "127.0.0.1:8080", config;
+  int local_workers = 0;
+  bool enable_test_stages = false;
+  cli.add_option("--data", data, "data directory (SQLite store and files)")->required();
+  cli.add_option("--listen", listen, "ADDR:PORT to listen on; port 0 picks a free one")
+      ->capture_default_str();
+  cli.add_option("--local-workers", local_workers,
+                 "spawn N citymesh-worker processes (from this binary's directory)")
+      ->check(CLI::Range(0, 256));
+  cli.add_option("--config", config,
+                 "JSON file: lease_seconds, max_attempts, backoff_cap_seconds, io_threads, limits");
+  cli.add_flag("--enable-test-stages", enable_test_stages,
+               "allow the testing_sleep stage (scheduler tests only)");
+  std::reverse(args.begin(), args.end());
+  try {
+    cli.parse(args);
+  } catch (const CLI::ParseError& e) {
+    return cli.exit(e);
+  }
+  SetUpLogging();
+  std::error_code ec;
+  std::filesystem::create_directories(data, ec);
+  return Serve(data, listen, local_workers, config, enable_test_stages);
+}
