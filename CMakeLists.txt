@@ -10,7 +10,7 @@ if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE RelWithDebInfo CACHE STRING "Build type" FORCE)
 endif()
 
-option(CITYMESH_WERROR "Treat warnings in citymesh's own code as errors (CI turns this on)" OFF)
+option(CITYMESH_WERROR "Treat warnings in citymesh's own code as errors" ON)
 option(CITYMESH_SANITIZE "Build with AddressSanitizer + UndefinedBehaviorSanitizer" OFF)
 
 # Every binary (tools and tests) lands in build/bin so scripts and tests find each other.

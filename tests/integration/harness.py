@@ -203,11 +203,11 @@ class Server:
         info = os.path.join(self.data_dir, "server.json")
         if os.path.exists(info):
             os.unlink(info)
-        log = open(self.log_path, "ab")
-        self.proc = subprocess.Popen(
-            [binary("citymesh-server"), "--data", self.data_dir, "--listen", f"127.0.0.1:{self.port}",
-             "--local-workers", str(self.local_workers), "--enable-test-stages"] + self.extra_args,
-            stdout=log, stderr=log)
+        with open(self.log_path, "ab") as log:
+            self.proc = subprocess.Popen(
+                [binary("citymesh-server"), "--data", self.data_dir, "--listen", f"127.0.0.1:{self.port}",
+                 "--local-workers", str(self.local_workers), "--enable-test-stages"]
+                + self.extra_args, stdout=log, stderr=log)
         deadline = time.time() + timeout
         while time.time() < deadline:
             if self.proc.poll() is not None:
@@ -280,11 +280,11 @@ def free_port():
 class Worker:
     def __init__(self, server_url, token, slots=1, extra_args=()):
         self.log_path = tempfile.mktemp(prefix="citymesh-worker-", suffix=".log")
-        log = open(self.log_path, "ab")
-        self.proc = subprocess.Popen(
-            [binary("citymesh-worker"), "--server", server_url, "--token", token,
-             "--slots", str(slots), "--enable-test-stages"] + list(extra_args),
-            stdout=log, stderr=log)
+        with open(self.log_path, "ab") as log:
+            self.proc = subprocess.Popen(
+                [binary("citymesh-worker"), "--server", server_url, "--token", token,
+                 "--slots", str(slots), "--enable-test-stages"] + list(extra_args),
+                stdout=log, stderr=log)
 
     def kill9(self):
         if self.proc.poll() is None:
@@ -376,12 +376,12 @@ def make_block(root, n_images=48, width=320, height=240, seed=7, with_sha=True):
         "gcps": [
             {"id": "GCP01", "role": "control", "xyz": [840010.0, 820010.0, 5.0],
              "sigma_m": [0.01, 0.01, 0.01],
-             "observations": [{"image": images[0]["file"], "u": 100.5, "v": 80.5},
-                              {"image": images[3]["file"], "u": 120.5, "v": 81.5}]},
+             "observations": [{"image": images[0]["file"], "u": 0.30 * width, "v": 0.33 * height},
+                              {"image": images[3]["file"], "u": 0.37 * width, "v": 0.34 * height}]},
             {"id": "CHK01", "role": "check", "xyz": [840012.0, 820011.0, 5.1],
              "sigma_m": [0.01, 0.01, 0.01],
-             "observations": [{"image": images[0]["file"], "u": 200.5, "v": 90.5},
-                              {"image": images[3]["file"], "u": 210.5, "v": 91.5}]},
+             "observations": [{"image": images[0]["file"], "u": 0.62 * width, "v": 0.37 * height},
+                              {"image": images[3]["file"], "u": 0.65 * width, "v": 0.38 * height}]},
         ],
         "regions": [{"name": "facade", "min": [839990.0, 819990.0, 0.0],
                      "max": [840060.0, 820010.0, 30.0]}],

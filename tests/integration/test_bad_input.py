@@ -47,20 +47,56 @@ def zip_bytes(entries):
     return buf.getvalue()
 
 
-def raw_request(url, request_bytes):
-    """Sends bytes exactly as given (for targets a normal client would normalise)."""
+def raw_request(url, request_bytes, body=b""):
+    """Sends bytes exactly as given (for targets a normal client would normalise). A server may
+    answer and close before it has read the whole body (413): then the rest is not sent."""
     parts = urllib.parse.urlparse(url)
     with socket.create_connection((parts.hostname, parts.port), timeout=10) as s:
         s.sendall(request_bytes)
+        try:
+            s.sendall(body)
+        except (BrokenPipeError, ConnectionResetError):
+            pass
         data = b""
-        while b"\r\n\r\n" not in data:
-            chunk = s.recv(65536)
+        while True:
+            try:
+                chunk = s.recv(65536)
+            except ConnectionResetError:
+                break
             if not chunk:
                 break
             data += chunk
-        head = data.split(b"\r\n\r\n", 1)[0].decode("latin-1")
+            if b"\r\n\r\n" in data:
+                head, rest = data.split(b"\r\n\r\n", 1)
+                length = [int(line.split(b":")[1]) for line in head.split(b"\r\n")
+                          if line.lower().startswith(b"content-length:")]
+                if length and len(rest) >= length[0]:
+                    break
+        head, _, rest = data.partition(b"\r\n\r\n")
+        head = head.decode("latin-1")
         status = int(head.split(" ", 2)[1])
-        return status, head
+        return status, head, rest
+
+
+class RawResponse:
+    """Adapts a raw answer to the Response interface used by check_problem."""
+
+    def __init__(self, status, head, body):
+        self.status = status
+        self.headers = {}
+        for line in head.split("\r\n")[1:]:
+            k, _, v = line.partition(":")
+            self.headers[k.strip().lower()] = v.strip()
+        self.body = body
+
+    def __repr__(self):
+        return f"<{self.status} {self.body[:300]!r}>"
+
+
+def oversize_post(url, token, path, size):
+    head = (f"POST {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {token}\r\n"
+            f"Content-Type: application/json\r\nContent-Length: {size}\r\n\r\n").encode()
+    return RawResponse(*raw_request(url, head, b"{\"pad\": \"" + b"x" * (size - 11) + b"\"}"))
 
 
 class BadInputTest(unittest.TestCase):
@@ -70,7 +106,7 @@ class BadInputTest(unittest.TestCase):
         cls.data_dir = os.path.join(cls.sandbox, "data")
         os.makedirs(cls.data_dir)
         cls.server = Server(data_dir=cls.data_dir,
-                            config={"limits": {"max_json_body_bytes": 1 << 20}}).start()
+                            config={"limits": {"max_body_bytes": 1 << 20}}).start()
         cls.user = cls.server.token("acme")
         cls.other = cls.server.token("globex")
         cls.worker = cls.server.token("acme", worker=True)
@@ -157,9 +193,8 @@ class BadInputTest(unittest.TestCase):
             ("NUL in a file name", lambda: post_manifest(self.manifest_with(
                 set_(["images", 0, "file"], "images/a\u0000b.png"))), {400, 422},
              "/images/0/file"),
-            ("oversize JSON body", lambda: u.post(
-                "/v1/datasets", body=b"{\"pad\": \"" + b"x" * (2 << 20) + b"\"}",
-                headers={"Content-Type": "application/json"}), {413}, None),
+            ("oversize JSON body", lambda: oversize_post(self.server.url, self.user,
+                                                         "/v1/datasets", 2 << 20), {413}, None),
             ("wrong sha256", lambda: u.put(
                 f"/v1/datasets/{ds}/files/{img0}", body=b"not the image",
                 headers={"Content-Type": "application/octet-stream"}), {400, 409, 422}, img0),
@@ -247,13 +282,13 @@ class BadInputTest(unittest.TestCase):
         # Raw request targets that an ordinary client would normalise.
         for target in (f"/v1/datasets/{self.open_ds}/files/../../../etc/passwd",
                        f"/v1/datasets/{self.open_ds}/files/images/%00evil"):
-            status, _ = raw_request(self.server.url, (
+            status, _, _ = raw_request(self.server.url, (
                 f"PUT {target} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {self.user}\r\n"
                 f"Content-Length: 1\r\n\r\nx").encode())
             self.assertIn(status, {400, 404}, target)
 
         # An oversized header block is refused, not buffered forever.
-        status, _ = raw_request(self.server.url, (
+        status, _, _ = raw_request(self.server.url, (
             "GET /health HTTP/1.1\r\nHost: x\r\nX-Big: " + "a" * (64 * 1024) + "\r\n\r\n").encode())
         self.assertIn(status, {400, 413, 431})
 
