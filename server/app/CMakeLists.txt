@@ -4,3 +4,8 @@ add_citymesh_library(citymesh_server_app
           app/router.cc
   DEPS citymesh_server_http citymesh_server_store citymesh_api LibArchive::LibArchive
        nlohmann_json::nlohmann_json absl::status absl::statusor absl::strings)
+
+add_citymesh_test(server scheduler SOURCES app/scheduler_test.cc DEPS citymesh_server_app)
+add_citymesh_test(server router SOURCES app/router_test.cc DEPS citymesh_server_app)
+add_citymesh_test(server uploads SOURCES app/uploads_test.cc DEPS citymesh_server_app)
+add_citymesh_test(server archive SOURCES app/archive_test.cc DEPS citymesh_server_app)
