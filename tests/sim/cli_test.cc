@@ -1,0 +1,85 @@
+// Command line: clear errors for bad arguments; the render subcommand images a given mesh.
+#include <gtest/gtest.h>
+
+#include <opencv2/imgcodecs.hpp>
+
+#include "tests/sim/sim_test_util.h"
+
+namespace citymesh::sim::testing {
+namespace {
+
+std::string Capture(const std::string& args, int* rc) {
+  const fs::path dir = MakeTempDir("cli");
+  *rc = RunSimulator(args + " > " + (dir / "out").string() + " 2>&1");
+  std::ifstream f(dir / "out");
+  std::string text((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+  fs::remove_all(dir);
+  return text;
+}
+
+TEST(Cli, RejectsBadArguments) {
+  int rc = 0;
+  std::string out = Capture("--preset huge --out /tmp/x", &rc);
+  EXPECT_NE(rc, 0);
+  EXPECT_NE(out.find("--preset"), std::string::npos) << out;
+  out = Capture("--preset tiny", &rc);
+  EXPECT_EQ(rc, 2);
+  EXPECT_NE(out.find("--out"), std::string::npos) << out;
+  out = Capture("--preset tiny --out /tmp/x --spp 0", &rc);
+  EXPECT_NE(rc, 0);
+  EXPECT_NE(out.find("--spp"), std::string::npos) << out;
+  out = Capture("--preset tiny --out /tmp/x --mms-sigma-min-m -1", &rc);
+  EXPECT_EQ(rc, 2);
+  EXPECT_NE(out.find("mms_sigma_min_m"), std::string::npos) << out;
+  out = Capture("render --mesh /nonexistent.ply --cameras /nonexistent.json --out /tmp/x", &rc);
+  EXPECT_NE(rc, 0);
+  EXPECT_NE(out.find("--mesh"), std::string::npos) << out;
+}
+
+TEST(Cli, RendersAGivenMeshFromGivenCameras) {
+  const fs::path dir = MakeTempDir("render");
+  // A 10 m cube standing on a ground square, in EPSG:2326-like coordinates.
+  const double x0 = 840000, y0 = 820000;
+  {
+    std::ofstream f(dir / "cube.ply");
+    f << "ply\nformat ascii 1.0\nelement vertex 12\nproperty double x\nproperty double y\n"
+         "property double z\nelement face 7\nproperty list uchar int vertex_indices\nend_header\n";
+    f.precision(12);
+    const double c[8][3] = {{0, 0, 0}, {10, 0, 0}, {10, 10, 0}, {0, 10, 0},
+                            {0, 0, 10}, {10, 0, 10}, {10, 10, 10}, {0, 10, 10}};
+    for (auto& v : c) f << x0 + v[0] << " " << y0 + v[1] << " " << v[2] << "\n";
+    f << x0 - 50 << " " << y0 - 50 << " 0\n" << x0 + 60 << " " << y0 - 50 << " 0\n"
+      << x0 + 60 << " " << y0 + 60 << " 0\n" << x0 - 50 << " " << y0 + 60 << " 0\n";
+    f << "4 4 5 6 7\n4 0 1 5 4\n4 1 2 6 5\n4 2 3 7 6\n4 3 0 4 7\n3 8 9 10\n3 8 10 11\n";
+  }
+  {
+    nlohmann::json cams;
+    cams["sensors"] = {{{"id", "cam"}, {"platform", "mms"}, {"width", 64}, {"height", 48},
+                        {"fx", 50.0}, {"fy", 50.0}, {"cx", 32.0}, {"cy", 24.0}, {"k1", -0.05},
+                        {"k2", 0.0}, {"k3", 0.0}, {"p1", 0.0}, {"p2", 0.0}}};
+    // Looking north at the cube's south face from 20 m.
+    cams["images"] = {{{"file", "images/view.jpg"}, {"sensor", "cam"},
+                       {"time", "2019-05-21T06:00:00.000Z"},
+                       {"center", {x0 + 5, y0 - 20, 5}},
+                       {"world_from_cam", {{1, 0, 0}, {0, 0, 1}, {0, -1, 0}}}}};
+    std::ofstream(dir / "cameras.json") << cams.dump();
+  }
+  int rc = 0;
+  const std::string out = Capture("render --mesh " + (dir / "cube.ply").string() + " --cameras " +
+                                      (dir / "cameras.json").string() + " --out " +
+                                      (dir / "out").string(),
+                                  &rc);
+  ASSERT_EQ(rc, 0) << out;
+  const cv::Mat img = cv::imread((dir / "out" / "images" / "view.jpg").string());
+  ASSERT_FALSE(img.empty());
+  EXPECT_EQ(img.cols, 64);
+  EXPECT_EQ(img.rows, 48);
+  // The cube fills the centre (a plaster wall), the top corners show sky.
+  const cv::Vec3b centre = img.at<cv::Vec3b>(24, 32), corner = img.at<cv::Vec3b>(1, 1);
+  EXPECT_GT(corner[0], corner[2]) << "sky is bluish";
+  EXPECT_NE(centre, corner);
+  fs::remove_all(dir);
+}
+
+}  // namespace
+}  // namespace citymesh::sim::testing

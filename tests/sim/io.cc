@@ -1,0 +1,217 @@
+#include "tests/sim/io.h"
+
+#include <openssl/evp.h>
+
+#include <cmath>
+#include <cstring>
+#include <fstream>
+#include <sstream>
+#include <stdexcept>
+
+namespace citymesh::sim {
+
+std::string Sha256Hex(const void* data, size_t size) {
+  unsigned char md[EVP_MAX_MD_SIZE];
+  unsigned int len = 0;
+  if (EVP_Digest(data, size, md, &len, EVP_sha256(), nullptr) != 1)
+    throw std::runtime_error("SHA-256 failed");
+  static const char* kHex = "0123456789abcdef";
+  std::string out;
+  for (unsigned i = 0; i < len; ++i) {
+    out.push_back(kHex[md[i] >> 4]);
+    out.push_back(kHex[md[i] & 15]);
+  }
+  return out;
+}
+
+void WriteFile(const std::filesystem::path& path, const void* data, size_t size) {
+  std::filesystem::create_directories(path.parent_path());
+  const std::filesystem::path tmp = path.string() + ".part";
+  {
+    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
+    if (!f) throw std::runtime_error("cannot write " + tmp.string());
+    f.write(static_cast<const char*>(data), static_cast<std::streamsize>(size));
+    if (!f) throw std::runtime_error("write failed: " + tmp.string());
+  }
+  std::filesystem::rename(tmp, path);
+}
+
+void WriteText(const std::filesystem::path& path, const std::string& text) {
+  WriteFile(path, text.data(), text.size());
+}
+
+double Round(double v, int decimals) {
+  const double s = std::pow(10.0, decimals);
+  const double r = std::round(v * s) / s;
+  return r == 0.0 ? 0.0 : r;  // no "-0.0" in JSON
+}
+
+namespace {
+template <typename T>
+void Put(std::string& buf, T v) {
+  char b[sizeof(T)];
+  std::memcpy(b, &v, sizeof(T));
+  buf.append(b, sizeof(T));
+}
+}  // namespace
+
+void WriteMeshPly(const std::filesystem::path& path, const Scene& s) {
+  std::ostringstream h;
+  h << "ply\nformat binary_little_endian 1.0\n";
+  h << "comment citymesh-simulate true surface, block coordinates (EPSG:2326, metres)\n";
+  h << "comment origin " << std::fixed << s.origin.x() << " " << s.origin.y() << " "
+    << s.origin.z() << "\n";
+  for (int m = 0; m < static_cast<int>(Material::kCount); ++m)
+    h << "comment material " << m << " " << MaterialName(static_cast<Material>(m)) << "\n";
+  for (size_t r = 0; r < s.regions.size(); ++r)
+    h << "comment region " << r << " " << s.regions[r].name << "\n";
+  h << "comment region 255 none\n";
+  h << "element vertex " << s.vertices.size() << "\n";
+  h << "property double x\nproperty double y\nproperty double z\n";
+  h << "element face " << s.faces.size() << "\n";
+  h << "property list uchar uint vertex_indices\nproperty uchar material\nproperty uchar region\n";
+  h << "end_header\n";
+  std::string buf = h.str();
+  buf.reserve(buf.size() + s.vertices.size() * 24 + s.faces.size() * 15);
+  for (const Vec3& v : s.vertices)
+    for (int k = 0; k < 3; ++k) Put<double>(buf, v[k] + s.origin[k]);
+  for (size_t f = 0; f < s.faces.size(); ++f) {
+    Put<uint8_t>(buf, 3);
+    for (int k = 0; k < 3; ++k) Put<uint32_t>(buf, s.faces[f][k]);
+    Put<uint8_t>(buf, static_cast<uint8_t>(s.face_material[f]));
+    Put<uint8_t>(buf, s.face_region[f]);
+  }
+  WriteFile(path, buf.data(), buf.size());
+}
+
+void WriteLidarPly(const std::filesystem::path& path, const std::vector<LidarPoint>& pts,
+                   const Vec3& origin) {
+  std::ostringstream h;
+  h << "ply\nformat binary_little_endian 1.0\n";
+  h << "comment citymesh-simulate reference LiDAR, block coordinates (EPSG:2326, metres)\n";
+  h << "comment platform 1 = mms, 2 = backpack; range in metres; 5 mm range noise\n";
+  h << "element vertex " << pts.size() << "\n";
+  h << "property double x\nproperty double y\nproperty double z\n";
+  h << "property uchar platform\nproperty float range\n";
+  h << "end_header\n";
+  std::string buf = h.str();
+  buf.reserve(buf.size() + pts.size() * 29);
+  for (const LidarPoint& p : pts) {
+    for (int k = 0; k < 3; ++k) Put<double>(buf, p.p[k] + origin[k]);
+    Put<uint8_t>(buf, p.platform);
+    Put<float>(buf, p.range_m);
+  }
+  WriteFile(path, buf.data(), buf.size());
+}
+
+PlyMesh ReadPly(const std::filesystem::path& path) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) throw std::runtime_error("cannot open " + path.string());
+  std::string line;
+  std::getline(f, line);
+  if (line.rfind("ply", 0) != 0) throw std::runtime_error(path.string() + ": not a PLY file");
+  bool binary = false;
+  struct Prop {
+    std::string name, type, count_type;
+    bool list = false;
+  };
+  struct Element {
+    std::string name;
+    size_t count = 0;
+    std::vector<Prop> props;
+  };
+  std::vector<Element> elements;
+  while (std::getline(f, line)) {
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    std::istringstream ls(line);
+    std::string kw;
+    ls >> kw;
+    if (kw == "format") {
+      std::string fmt;
+      ls >> fmt;
+      if (fmt == "binary_little_endian") binary = true;
+      else if (fmt != "ascii") throw std::runtime_error(path.string() + ": unsupported PLY format " + fmt);
+    } else if (kw == "element") {
+      Element e;
+      ls >> e.name >> e.count;
+      elements.push_back(e);
+    } else if (kw == "property") {
+      if (elements.empty()) throw std::runtime_error(path.string() + ": property before element");
+      Prop p;
+      std::string t;
+      ls >> t;
+      if (t == "list") {
+        p.list = true;
+        ls >> p.count_type >> p.type >> p.name;
+      } else {
+        p.type = t;
+        ls >> p.name;
+      }
+      elements.back().props.push_back(p);
+    } else if (kw == "end_header") {
+      break;
+    }
+  }
+  auto size_of = [&](const std::string& t) -> int {
+    if (t == "char" || t == "uchar" || t == "int8" || t == "uint8") return 1;
+    if (t == "short" || t == "ushort" || t == "int16" || t == "uint16") return 2;
+    if (t == "int" || t == "uint" || t == "float" || t == "int32" || t == "uint32" || t == "float32") return 4;
+    if (t == "double" || t == "float64") return 8;
+    throw std::runtime_error(path.string() + ": unknown PLY type " + t);
+  };
+  auto read_value = [&](const std::string& t) -> double {
+    if (!binary) {
+      double v;
+      f >> v;
+      return v;
+    }
+    char b[8];
+    const int n = size_of(t);
+    f.read(b, n);
+    if (t == "char" || t == "int8") return static_cast<int8_t>(b[0]);
+    if (t == "uchar" || t == "uint8") return static_cast<uint8_t>(b[0]);
+    if (t == "short" || t == "int16") { int16_t v; std::memcpy(&v, b, 2); return v; }
+    if (t == "ushort" || t == "uint16") { uint16_t v; std::memcpy(&v, b, 2); return v; }
+    if (t == "int" || t == "int32") { int32_t v; std::memcpy(&v, b, 4); return v; }
+    if (t == "uint" || t == "uint32") { uint32_t v; std::memcpy(&v, b, 4); return v; }
+    if (t == "float" || t == "float32") { float v; std::memcpy(&v, b, 4); return v; }
+    double v;
+    std::memcpy(&v, b, 8);
+    return v;
+  };
+  PlyMesh mesh;
+  for (const Element& e : elements) {
+    for (size_t i = 0; i < e.count; ++i) {
+      Vec3 v = Vec3::Zero();
+      int material = -1;
+      std::vector<uint32_t> idx;
+      for (const Prop& p : e.props) {
+        if (p.list) {
+          const size_t n = static_cast<size_t>(read_value(p.count_type));
+          for (size_t k = 0; k < n; ++k) idx.push_back(static_cast<uint32_t>(read_value(p.type)));
+        } else {
+          const double val = read_value(p.type);
+          if (p.name == "x") v.x() = val;
+          else if (p.name == "y") v.y() = val;
+          else if (p.name == "z") v.z() = val;
+          else if (p.name == "material") material = static_cast<int>(val);
+        }
+      }
+      if (!f) throw std::runtime_error(path.string() + ": truncated PLY data");
+      if (e.name == "vertex") {
+        mesh.vertices.push_back(v);
+      } else if (e.name == "face") {
+        for (size_t k = 1; k + 1 < idx.size(); ++k) {  // fan-triangulate polygons
+          mesh.faces.push_back({idx[0], idx[k], idx[k + 1]});
+          mesh.face_material.push_back(material);
+        }
+      }
+    }
+  }
+  for (const auto& tri : mesh.faces)
+    for (uint32_t i : tri)
+      if (i >= mesh.vertices.size()) throw std::runtime_error(path.string() + ": face index out of range");
+  return mesh;
+}
+
+}  // namespace citymesh::sim

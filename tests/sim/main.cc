@@ -1,0 +1,80 @@
+// citymesh-simulate: synthetic aerial + MMS + backpack survey blocks with ground truth.
+//   citymesh-simulate --preset tiny|small|city --seed N --out DIR [--contact-sheet] [...]
+//   citymesh-simulate render --mesh FILE --cameras cameras.json --out DIR
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <exception>
+
+#include "tests/sim/render_mesh.h"
+#include "tests/sim/simulate.h"
+
+int main(int argc, char** argv) {
+  using namespace citymesh::sim;
+  CLI::App app{"citymesh-simulate: synthetic survey blocks (aerial oblique, MMS, backpack) with "
+               "ground truth, deterministic for a seed"};
+  app.set_version_flag("--version", "citymesh-simulate 0.1");
+  SimulateOptions so;
+  std::string scene_file;
+  app.add_option("--preset", so.preset, "tiny | small | city")
+      ->check(CLI::IsMember({"tiny", "small", "city"}));
+  app.add_option("--seed", so.seed, "random seed; the same seed gives byte-identical output");
+  app.add_option("--out", so.out_dir, "output block folder");
+  app.add_option("--scene", scene_file, "external scene (not supported yet; see README)");
+  app.add_flag("--contact-sheet", so.contact_sheet, "also write contact_sheet.png");
+  app.add_option("--spp", so.samples_per_pixel, "samples per pixel (square numbers: 4, 9, ...)")
+      ->check(CLI::Range(1, 64));
+  app.add_option("--jpeg-quality", so.jpeg_quality, "JPEG quality")->check(CLI::Range(50, 100));
+  app.add_option("--io-error", so.io_error_scale,
+                 "scale of the calibration error of the block's IO (0 = true IO)")
+      ->check(CLI::NonNegativeNumber);
+  app.add_option("--aerial-sigma-m", so.gnss.aerial_sigma_m, "aerial GNSS horizontal sigma");
+  app.add_option("--aerial-sigma-deg", so.gnss.aerial_sigma_deg, "aerial IMU attitude sigma");
+  app.add_option("--mms-sigma-min-m", so.gnss.mms_sigma_min_m, "MMS sigma in open streets");
+  app.add_option("--mms-sigma-max-m", so.gnss.mms_sigma_max_m, "MMS sigma in deep canyons");
+  app.add_option("--mms-heading-sigma-deg", so.gnss.mms_heading_sigma_deg, "MMS heading sigma");
+  app.add_option("--backpack-sigma-min-m", so.gnss.backpack_sigma_min_m, "backpack sigma, open");
+  app.add_option("--backpack-sigma-max-m", so.gnss.backpack_sigma_max_m, "backpack sigma, alley");
+  app.add_option("--backpack-drift", so.gnss.backpack_drift_m_per_sqrt_m,
+                 "backpack random-walk drift, m per sqrt(m)");
+  app.add_flag("--quiet", so.quiet, "no progress on stderr");
+
+  RenderMeshOptions ro;
+  CLI::App* render = app.add_subcommand("render", "render a mesh from given cameras");
+  render->add_option("--mesh", ro.mesh_file, "mesh (.ply)")->required()->check(CLI::ExistingFile);
+  render->add_option("--cameras", ro.cameras_file, "cameras.json or block.json")
+      ->required()
+      ->check(CLI::ExistingFile);
+  render->add_option("--out", ro.out_dir, "output folder")->required();
+  render->add_option("--spp", ro.samples_per_pixel, "samples per pixel")->check(CLI::Range(1, 64));
+
+  CLI11_PARSE(app, argc, argv);
+  try {
+    if (render->parsed()) {
+      const int n = RenderMesh(ro);
+      std::printf("rendered %d images into %s\n", n, ro.out_dir.c_str());
+      return 0;
+    }
+    if (!scene_file.empty()) {
+      std::fprintf(stderr, "citymesh-simulate: --scene: external scenes are not supported yet; "
+                           "use the render subcommand to image a given mesh\n");
+      return 2;
+    }
+    if (so.out_dir.empty()) {
+      std::fprintf(stderr, "citymesh-simulate: --out DIR is required (see --help)\n");
+      return 2;
+    }
+    const SimulateSummary s = Simulate(so);
+    std::printf("{\"preset\":\"%s\",\"seed\":%llu,\"images\":%d,\"aerial\":%d,\"mms\":%d,"
+                "\"backpack\":%d,\"gcps\":%d,\"gcp_observations\":%d,\"lidar_points\":%zu,"
+                "\"seconds\":%.2f}\n",
+                so.preset.c_str(), static_cast<unsigned long long>(so.seed), s.images, s.aerial,
+                s.mms, s.backpack, s.gcps, s.gcp_observations, s.lidar_points, s.seconds);
+    return 0;
+  } catch (const std::invalid_argument& e) {
+    std::fprintf(stderr, "citymesh-simulate: %s\n", e.what());
+    return 2;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "citymesh-simulate: error: %s\n", e.what());
+    return 1;
+  }
+}

@@ -1,0 +1,121 @@
+#include "tests/sim/render_mesh.h"
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <stdexcept>
+
+#include "tests/sim/io.h"
+#include "tests/sim/platforms.h"
+#include "tests/sim/render.h"
+
+namespace citymesh::sim {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+Platform ParsePlatform(const std::string& s) {
+  if (s == "aerial") return Platform::kAerial;
+  if (s == "mms") return Platform::kMms;
+  if (s == "backpack") return Platform::kBackpack;
+  throw std::invalid_argument("unknown platform '" + s + "'");
+}
+
+double ParseIsoTime(const std::string& t) {
+  // "YYYY-MM-DDTHH:MM:SS(.fff)Z"
+  if (t.size() < 20) throw std::invalid_argument("bad time '" + t + "'");
+  const double whole = ParseUtc(t.substr(0, 19) + "Z");
+  double frac = 0;
+  if (t.size() > 20 && t[19] == '.') frac = std::stod("0" + t.substr(19, t.size() - 20));
+  return whole + frac;
+}
+
+}  // namespace
+
+int RenderMesh(const RenderMeshOptions& opt) {
+  if (opt.mesh_file.empty() || opt.cameras_file.empty() || opt.out_dir.empty())
+    throw std::invalid_argument("render needs --mesh, --cameras and --out");
+  const std::string ext = fs::path(opt.mesh_file).extension().string();
+  if (ext != ".ply" && ext != ".PLY")
+    throw std::invalid_argument("--mesh: only .ply meshes are supported, got '" + ext + "'");
+  const PlyMesh mesh = ReadPly(opt.mesh_file);
+  if (mesh.faces.empty()) throw std::invalid_argument(opt.mesh_file + ": mesh has no faces");
+  std::ifstream cf(opt.cameras_file);
+  if (!cf) throw std::invalid_argument("cannot open --cameras " + opt.cameras_file);
+  const nlohmann::json cams = nlohmann::json::parse(cf);
+  if (!cams.contains("sensors") || !cams.contains("images"))
+    throw std::invalid_argument(opt.cameras_file + ": needs 'sensors' and 'images'");
+
+  // Work in a local frame around the mesh so floats keep millimetres (DESIGN.md §4).
+  Vec3 lo = mesh.vertices.front(), hi = lo;
+  for (const Vec3& v : mesh.vertices) lo = lo.cwiseMin(v), hi = hi.cwiseMax(v);
+  const Vec3 origin = ((lo + hi) / 2).array().round();
+  Scene scene;
+  scene.origin = origin;
+  for (const Vec3& v : mesh.vertices) scene.vertices.push_back(v - origin);
+  for (size_t f = 0; f < mesh.faces.size(); ++f) {
+    scene.faces.push_back(mesh.faces[f]);
+    const int m = mesh.face_material[f];
+    const Material mat = m >= 0 && m < static_cast<int>(Material::kCount)
+                             ? static_cast<Material>(m)
+                             : Material::kPlaster;  // untextured: procedural plaster
+    scene.face_material.push_back(mat == Material::kPoster || mat == Material::kSignPlate ||
+                                          mat == Material::kGcpTarget
+                                      ? Material::kPlaster  // decals need the generator's table
+                                      : mat);
+    scene.face_param.push_back(static_cast<uint32_t>(f % 7) * 0x10101u);
+    scene.face_region.push_back(Scene::kNoRegion);
+    const Vec3 a = scene.vertices[mesh.faces[f][0]], b = scene.vertices[mesh.faces[f][1]],
+               c = scene.vertices[mesh.faces[f][2]];
+    const Vec3 n = (b - a).cross(c - a);
+    scene.face_normal.push_back(n.norm() > 0 ? Vec3(n.normalized()) : Vec3::UnitZ());
+  }
+  const Tracer tracer(scene);
+  DynamicSet empty;
+  const Tracer::Dynamic dyn(tracer, empty);
+
+  std::map<std::string, std::pair<Intrinsics, Platform>> sensors;
+  for (const auto& s : cams["sensors"]) {
+    Intrinsics k;
+    k.width = s.at("width");
+    k.height = s.at("height");
+    k.fx = s.at("fx"), k.fy = s.at("fy"), k.cx = s.at("cx"), k.cy = s.at("cy");
+    k.k1 = s.value("k1", 0.0), k.k2 = s.value("k2", 0.0), k.k3 = s.value("k3", 0.0);
+    k.p1 = s.value("p1", 0.0), k.p2 = s.value("p2", 0.0);
+    sensors[s.at("id")] = {k, ParsePlatform(s.value("platform", std::string("aerial")))};
+  }
+  int n = 0;
+  for (const auto& im : cams["images"]) {
+    const std::string sid = im.at("sensor");
+    if (!sensors.count(sid)) throw std::invalid_argument("image uses unknown sensor " + sid);
+    Camera cam;
+    cam.k = sensors[sid].first;
+    for (int k = 0; k < 3; ++k) {
+      cam.pose.center[k] = im.at("center").at(k).get<double>() - origin[k];
+      for (int c = 0; c < 3; ++c)
+        cam.pose.world_from_cam(k, c) = im.at("world_from_cam").at(k).at(c).get<double>();
+    }
+    const std::string file = im.at("file");
+    if (file.find("..") != std::string::npos || fs::path(file).is_absolute())
+      throw std::invalid_argument("refusing image path '" + file + "'");
+    const double t = im.contains("time") && im["time"].is_string()
+                         ? ParseIsoTime(im["time"].get<std::string>())
+                         : ParseUtc("2019-05-21T06:00:00Z");
+    Look look = CampaignLook(sensors[sid].second, t);
+    look.samples_per_pixel = opt.samples_per_pixel;
+    const RenderOutput r = RenderImage(tracer, dyn, cam, look, 0.3, opt.seed, n);
+    std::vector<uchar> jpg;
+    cv::imencode(".jpg", r.image, jpg, {cv::IMWRITE_JPEG_QUALITY, opt.jpeg_quality});
+    fs::path dst = fs::path(opt.out_dir) / file;
+    dst.replace_extension(".jpg");
+    WriteFile(dst, jpg.data(), jpg.size());
+    ++n;
+  }
+  return n;
+}
+
+}  // namespace citymesh::sim

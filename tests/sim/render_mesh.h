@@ -1,0 +1,22 @@
+// `citymesh-simulate render`: renders any mesh (e.g. a reconstruction) from given cameras with
+// the simulator's camera model and lighting, so texture tests can compare a reconstruction with
+// images the pipeline never saw.
+#pragma once
+
+#include <string>
+
+namespace citymesh::sim {
+
+struct RenderMeshOptions {
+  std::string mesh_file;     // .ply (ascii or binary; float or double vertices)
+  std::string cameras_file;  // truth/cameras.json or block.json (sensors + images)
+  std::string out_dir;       // images are written under it with their "file" paths
+  int samples_per_pixel = 4;
+  int jpeg_quality = 92;
+  uint64_t seed = 1;
+};
+
+// Returns the number of images written; throws std::exception with a readable message.
+int RenderMesh(const RenderMeshOptions& options);
+
+}  // namespace citymesh::sim

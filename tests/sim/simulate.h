@@ -1,0 +1,51 @@
+// citymesh-simulate: writes a survey block (DESIGN.md §4) and its ground truth for a preset and
+// a seed. Same preset + seed -> byte-identical files.
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+#include "tests/sim/gnss.h"
+#include "tests/sim/lidar.h"
+#include "tests/sim/platforms.h"
+#include "tests/sim/scene.h"
+
+namespace citymesh::sim {
+
+struct SimulateOptions {
+  std::string preset = "tiny";  // tiny | small | city
+  uint64_t seed = 1;
+  std::string out_dir;
+  bool contact_sheet = false;
+  int samples_per_pixel = 4;    // rounded to a square number (2x2, 3x3, ...)
+  int jpeg_quality = 92;
+  double io_error_scale = 1.0;  // calibration error of the block's IO vs truth (0 = exact)
+  double gcp_pixel_sigma = 0.3;
+  double gcp_survey_sigma_m = 0.01;
+  GnssOptions gnss;
+  bool quiet = false;
+  void Check() const;  // throws std::invalid_argument naming the field
+};
+
+struct Preset {
+  std::string name;
+  SceneConfig scene;
+  AerialPlan aerial;
+  TerrestrialPlan mms, backpack;
+  LidarOptions lidar;
+};
+
+// Plans need the scene (roads, alley); the scene config comes first.
+SceneConfig PresetSceneConfig(const std::string& name);
+Preset MakePreset(const std::string& name, const Scene& scene);
+
+struct SimulateSummary {
+  int images = 0, aerial = 0, mms = 0, backpack = 0;
+  size_t lidar_points = 0;
+  int gcps = 0, gcp_observations = 0;
+  double seconds = 0;
+};
+
+SimulateSummary Simulate(const SimulateOptions& options);
+
+}  // namespace citymesh::sim
