@@ -1,6 +1,8 @@
 #include "api/block.h"
 
+#include <Eigen/Geometry>
 #include <Eigen/LU>
+#include <algorithm>
 #include <cmath>
 #include <map>
 #include <set>
@@ -106,8 +108,9 @@ const std::set<std::string_view> kSensorKeys = {"id", "platform", "rig", "width"
                                                 "fx", "fy",       "cx",  "cy",    "k1",
                                                 "k2", "k3",       "p1",  "p2",    "mask"};
 const std::set<std::string_view> kImageKeys = {
-    "file", "sensor", "time", "center", "center_sigma_m", "world_from_cam", "rotation_sigma_deg",
-    "mask", "sha256"};
+    "file",           "sensor",         "time",    "center",
+    "center_sigma_m", "world_from_cam", "opk_deg", "rotation_sigma_deg",
+    "mask",           "sha256"};
 const std::set<std::string_view> kBlockKeys = {"format", "name", "crs",       "sensors",
                                                "images", "gcps", "reference", "regions"};
 
@@ -144,9 +147,15 @@ Block Convert(const json& j) {
     im.time = OptionalString(ji, "time");
     im.center = Vec3(ji.at("center"));
     im.center_sigma_m = Vec3(ji.at("center_sigma_m"));
-    const json& r = ji.at("world_from_cam");
-    for (int row = 0; row < 3; ++row) {
-      for (int col = 0; col < 3; ++col) im.world_from_cam(row, col) = r[row][col].get<double>();
+    if (auto r = ji.find("world_from_cam"); r != ji.end()) {
+      for (int row = 0; row < 3; ++row) {
+        for (int col = 0; col < 3; ++col) {
+          im.world_from_cam(row, col) = (*r)[row][col].get<double>();
+        }
+      }
+    } else {
+      Eigen::Vector3d opk = Vec3(ji.at("opk_deg"));
+      im.world_from_cam = WorldFromCamFromOpk(opk[0], opk[1], opk[2]);
     }
     im.rotation_sigma_deg = ji.at("rotation_sigma_deg").get<double>();
     im.mask = OptionalString(ji, "mask");
@@ -326,6 +335,31 @@ absl::Status CrossCheck(const Block& b) {
 
 }  // namespace
 
+Eigen::Matrix3d WorldFromCamFromOpk(double omega_deg, double phi_deg, double kappa_deg) {
+  constexpr double kRad = M_PI / 180;
+  Eigen::Matrix3d r = (Eigen::AngleAxisd(omega_deg * kRad, Eigen::Vector3d::UnitX()) *
+                       Eigen::AngleAxisd(phi_deg * kRad, Eigen::Vector3d::UnitY()) *
+                       Eigen::AngleAxisd(kappa_deg * kRad, Eigen::Vector3d::UnitZ()))
+                          .toRotationMatrix();
+  // PATB camera axes (y up, z backwards) to OpenCV's (y down, z forward).
+  return r * Eigen::Vector3d(1, -1, -1).asDiagonal();
+}
+
+Eigen::Vector3d OpkFromWorldFromCam(const Eigen::Matrix3d& world_from_cam) {
+  Eigen::Matrix3d r = world_from_cam * Eigen::Vector3d(1, -1, -1).asDiagonal();
+  // r = Rx(ω)·Ry(φ)·Rz(κ): r(0,2) = sin φ, r(1,2) = −sin ω cos φ, r(2,2) = cos ω cos φ,
+  // r(0,1) = −cos φ sin κ, r(0,0) = cos φ cos κ.
+  constexpr double kDeg = 180 / M_PI;
+  double phi = std::asin(std::clamp(r(0, 2), -1.0, 1.0));
+  double omega = std::atan2(-r(1, 2), r(2, 2));
+  double kappa = std::atan2(-r(0, 1), r(0, 0));
+  if (std::abs(r(0, 2)) > 1 - 1e-12) {  // gimbal lock: only ω ± κ is defined; put it all in κ
+    omega = 0;
+    kappa = std::atan2(r(1, 0), r(1, 1));
+  }
+  return {omega * kDeg, phi * kDeg, kappa * kDeg};
+}
+
 std::string_view PlatformName(Platform platform) {
   switch (platform) {
     case Platform::kAerial:
@@ -365,6 +399,12 @@ absl::StatusOr<Block> ParseBlock(const json& j) {
       }
     }
     return s;
+  }
+  const json& images = j.at("images");
+  for (std::size_t i = 0; i < images.size(); ++i) {
+    if (images[i].contains("world_from_cam") && images[i].contains("opk_deg")) {
+      return Bad(Ptr("images", i, "opk_deg"), "give either world_from_cam or opk_deg, not both");
+    }
   }
   Block b = Convert(j);
   if (absl::Status s = CrossCheck(b); !s.ok()) return s;

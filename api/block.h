@@ -100,6 +100,14 @@ struct Block {
   bool operator==(const Block&) const = default;
 };
 
+// Omega-phi-kappa (degrees) of survey software, Pix4D / PATB convention: R = Rx(ω)·Ry(φ)·Rz(κ)
+// turns world axes into camera axes x right, y up, z backwards (the camera looks along −z), so
+// ω = φ = κ = 0 is a nadir image with its top towards world +Y. world_from_cam (OpenCV axes) is
+// R·diag(1, −1, −1). Images may give "opk_deg" instead of "world_from_cam"; ParseBlock converts.
+Eigen::Matrix3d WorldFromCamFromOpk(double omega_deg, double phi_deg, double kappa_deg);
+// Inverse of WorldFromCamFromOpk for a rotation matrix, angles in (−180, 180], φ in [−90, 90].
+Eigen::Vector3d OpkFromWorldFromCam(const Eigen::Matrix3d& world_from_cam);
+
 // Validates `json` against block.schema.json, converts it, then checks what the schema cannot:
 // unknown sensor of an image, duplicate image file / sensor id / GCP id, non-finite numbers,
 // world_from_cam not a rotation, GCP observation of an unknown image or outside the image, and

@@ -1,5 +1,6 @@
 #include "api/block.h"
 
+#include <Eigen/LU>
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
@@ -120,6 +121,64 @@ TEST(BlockTest, NearlyOrthonormalRotationIsAccepted) {
   j["images"][0]["world_from_cam"] = {
       {r7(std::cos(a)), r7(-std::sin(a)), 0}, {r7(std::sin(a)), r7(std::cos(a)), 0}, {0, 0, 1}};
   EXPECT_TRUE(ParseBlock(j).ok());
+}
+
+TEST(OpkTest, ZeroAnglesAreANadirImage) {
+  // The canonical block's nadir image: camera x = world x, camera y (down in the image) =
+  // world -y, viewing direction = world down.
+  Eigen::Matrix3d nadir;
+  nadir << 1, 0, 0, 0, -1, 0, 0, 0, -1;
+  EXPECT_TRUE(WorldFromCamFromOpk(0, 0, 0).isApprox(nadir));
+  // Kappa turns the camera counter-clockwise seen from above: image right points to world +y.
+  Eigen::Matrix3d k90 = WorldFromCamFromOpk(0, 0, 90);
+  EXPECT_TRUE(k90.col(0).isApprox(Eigen::Vector3d(0, 1, 0)));
+  EXPECT_TRUE(k90.col(2).isApprox(Eigen::Vector3d(0, 0, -1)));
+  // Omega 90 about world x: the camera looks horizontally, along world +y.
+  Eigen::Matrix3d w90 = WorldFromCamFromOpk(90, 0, 0);
+  EXPECT_TRUE(w90.col(2).isApprox(Eigen::Vector3d(0, 1, 0), 1e-12));
+}
+
+TEST(OpkTest, RoundTrips) {
+  const double angles[][3] = {
+      {10, 20, 30}, {-45, 5, 170}, {179, -80, -179}, {0.5, 0, -90}, {30, 90, 40}};
+  for (const auto& a : angles) {
+    Eigen::Matrix3d r = WorldFromCamFromOpk(a[0], a[1], a[2]);
+    EXPECT_NEAR((r * r.transpose() - Eigen::Matrix3d::Identity()).norm(), 0, 1e-12);
+    EXPECT_NEAR(r.determinant(), 1, 1e-12);
+    Eigen::Vector3d opk = OpkFromWorldFromCam(r);
+    EXPECT_TRUE(WorldFromCamFromOpk(opk[0], opk[1], opk[2]).isApprox(r, 1e-9))
+        << a[0] << " " << a[1] << " " << a[2] << " -> " << opk.transpose();
+    if (std::abs(a[1]) < 89) {
+      EXPECT_NEAR(opk[0], a[0], 1e-9);
+      EXPECT_NEAR(opk[1], a[1], 1e-9);
+      EXPECT_NEAR(opk[2], a[2], 1e-9);
+    }
+  }
+}
+
+TEST(OpkTest, BlockAcceptsOpkInsteadOfMatrix) {
+  json j = CanonicalBlock();
+  j["images"][1].erase("world_from_cam");
+  j["images"][1]["opk_deg"] = {12.5, -3, 250};
+  absl::StatusOr<Block> b = ParseBlock(j);
+  ASSERT_TRUE(b.ok()) << b.status();
+  EXPECT_TRUE(b->images[1].world_from_cam.isApprox(WorldFromCamFromOpk(12.5, -3, 250)));
+  // Converted at the edge: the canonical form carries the matrix only.
+  json out = ToJson(*b);
+  EXPECT_FALSE(out["images"][1].contains("opk_deg"));
+  EXPECT_TRUE(out["images"][1].contains("world_from_cam"));
+
+  j["images"][1]["world_from_cam"] = CanonicalBlock()["images"][1]["world_from_cam"];
+  b = ParseBlock(j);
+  ASSERT_FALSE(b.ok());
+  EXPECT_EQ(FieldOf(b.status()), "/images/1/opk_deg");
+  j["images"][1].erase("world_from_cam");
+  j["images"][1].erase("opk_deg");
+  b = ParseBlock(j);
+  ASSERT_FALSE(b.ok());
+  EXPECT_EQ(FieldOf(b.status()), "/images/1/world_from_cam") << b.status();
+  j["images"][1]["opk_deg"] = {1, 2};
+  EXPECT_EQ(FieldOf(ParseBlock(j).status()), "/images/1/opk_deg");
 }
 
 TEST(BlockTest, FilesListsEveryReferencedFileOnce) {
