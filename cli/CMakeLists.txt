@@ -14,3 +14,8 @@ if(TARGET citymesh_api)
   add_citymesh_test(cli progress_bar SOURCES progress_bar_test.cc DEPS citymesh_cli)
   add_citymesh_test(cli commands SOURCES commands_test.cc DEPS citymesh_cli)
 endif()
+
+if(TARGET citymesh_api)
+  # SubmitBlock against an in-test Boost.Beast server with injected faults.
+  add_citymesh_test(cli submit SOURCES submit_test.cc DEPS citymesh_cli Boost::headers)
+endif()

@@ -41,7 +41,9 @@ int main(int argc, char** argv) {
   uint64_t memory_limit = 0;
   std::string scratch = (fs::temp_directory_path() / "citymesh-worker").string();
   bool enable_test_stages = false, once = false, keep_task_dirs = false;
-  double drain_seconds = 10;
+  // Below the 10 s a supervising citymesh-server (--local-workers) waits before SIGKILL, so a
+  // task still running is handed back cleanly.
+  double drain_seconds = 5;
   std::string log_level = "info";
   app.add_option("--server", server, "server URL, e.g. http://127.0.0.1:8080")
       ->envname("CITYMESH_SERVER");
