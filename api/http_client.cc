@@ -539,6 +539,14 @@ absl::StatusOr<HttpResponse> HttpClient::GetToFile(std::string_view target,
   im.SetCommonHeaders(req, headers, "", false);
   std::filesystem::path part = path;
   part += ".part";
+  if (path.has_parent_path()) {
+    std::error_code fs_ec;
+    std::filesystem::create_directories(path.parent_path(), fs_ec);
+    if (fs_ec) {
+      return absl::InternalError(
+          absl::StrCat("create ", path.parent_path().string(), ": ", fs_ec.message()));
+    }
+  }
 
   absl::StatusOr<HttpResponse> result = im.WithReconnect([&]() -> Impl::Attempt {
     beast::error_code ec = im.Run(im.options.io_timeout, [&](auto handler) {

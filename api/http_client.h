@@ -82,7 +82,8 @@ class HttpClient {
                                        std::uint64_t offset, std::uint64_t length,
                                        const HttpHeaders& headers = {});
 
-  // GET streamed to `path`. Only a 2xx body goes to the file: it is written to "PATH.part" and
+  // GET streamed to `path` (missing parent directories are created). Only a 2xx body goes to
+  // the file: it is written to "PATH.part" and
   // renamed once complete, so an interrupted download never looks like a finished file; other
   // answers keep the body in HttpResponse::body and leave `path` alone.
   absl::StatusOr<HttpResponse> GetToFile(std::string_view target, const std::filesystem::path& path,

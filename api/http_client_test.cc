@@ -441,7 +441,8 @@ TEST(HttpClientTest, PutFileResendsAfterDroppedConnection) {
 TEST(HttpClientTest, GetToFileStreamsToDisk) {
   TestServer server;
   server.big_body = RandomBytes(5 * 1024 * 1024 + 7);
-  std::filesystem::path path = TempPath("get");
+  std::filesystem::path dir = TempPath("getdir");
+  std::filesystem::path path = dir / "sub" / "big.bin";
   HttpClient client(server.url(), "t");
   absl::StatusOr<HttpResponse> r = client.GetToFile("/big", path);
   ASSERT_TRUE(r.ok()) << r.status();
@@ -460,7 +461,7 @@ TEST(HttpClientTest, GetToFileStreamsToDisk) {
   EXPECT_FALSE(std::filesystem::exists(other));
   EXPECT_FALSE(std::filesystem::exists(other.string() + ".part"));
   EXPECT_EQ(client.connections_opened(), 1);
-  std::filesystem::remove(path);
+  std::filesystem::remove_all(dir);
 }
 
 TEST(HttpClientTest, StreamEventsParsesTheEventStream) {

@@ -247,6 +247,11 @@ paths:
               schema:
                 type: integer
                 minimum: 0
+            Upload-Length:
+              description: The file's size when known (from the manifest or a Content-Range).
+              schema:
+                type: integer
+                minimum: 0
             X-Upload-Complete:
               description: Whether the file is complete and verified.
               schema:
