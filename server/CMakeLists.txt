@@ -25,3 +25,8 @@ if(TARGET citymesh_server_app)
     SOURCES main.cc
     DEPS citymesh_server_app CLI11::CLI11 spdlog::spdlog Threads::Threads)
 endif()
+if(TARGET citymesh-server)
+  add_citymesh_test(server binary SOURCES binary_test.cc DEPS citymesh_server_store
+                    nlohmann_json::nlohmann_json TIMEOUT 60)
+  add_dependencies(server_binary_test citymesh-server)
+endif()

@@ -142,6 +142,15 @@ class Session : public std::enable_shared_from_this<Session> {
 
   void OnBodyPiece(beast::error_code ec, size_t) {
     if (ec == http::error::need_buffer) ec = {};
+    if (ec && sink_ != nullptr) {
+      // Bytes that reached the buffer before the connection broke are still the client's data:
+      // keep them, so the stored offset covers everything that arrived.
+      size_t arrived = chunk_.size() - parser_->get().body().size;
+      if (arrived > 0 && body_bytes_ + arrived <= plan_.body_limit) {
+        body_bytes_ += arrived;
+        sink_->Write(chunk_.data(), arrived).IgnoreError();
+      }
+    }
     if (ec) {
       // The client went away (or sent garbage) mid-body: keep what arrived, then close.
       if (sink_ != nullptr) {
