@@ -461,7 +461,10 @@ int ExitCodeOfJob(const nlohmann::json& job, std::string* message) {
   if (status != "successful") {
     if (auto stages = job.find("stages"); stages != job.end() && stages->is_array()) {
       for (const nlohmann::json& stage : *stages) {
-        if (stage.value("status", "") == "failed") {
+        const std::string stage_message = stage.value("message", "");
+        // The job's message often is the failed stage's already; say it once.
+        if (stage.value("status", "") == "failed" &&
+            text.find(stage_message) == std::string::npos) {
           absl::StrAppend(&text, "\n  stage ", stage.value("name", ""),
                           " failed: ", stage.value("message", ""));
         }

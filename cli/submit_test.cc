@@ -80,8 +80,8 @@ class FakeDatasetServer {
   nlohmann::json job_request;
   int puts = 0;
   // Fault switches.
-  int unavailable_puts = 0;  // answer the first N PUTs with 503
-  int cut_put = 0;           // the Nth PUT stores half its body, then the connection drops
+  int unavailable_puts = 0;    // answer the first N PUTs with 503
+  int cut_put = 0;             // the Nth PUT stores half its body, then the connection drops
   std::string create_problem;  // POST /v1/datasets answers 400 with this problem body
 
  private:

@@ -99,6 +99,10 @@ int main(int argc, char** argv) {
              {{"scratch", scratch}, {"error", error.message()}});
     return 1;
   }
+  if (int removed = citymesh::service::RemoveStaleTaskDirs(scratch); removed > 0) {
+    LogEvent(spdlog::level::info, "removed task directories of dead workers",
+             {{"scratch", scratch}, {"removed", removed}});
+  }
   std::string worker_name = absl::StrCat(HostName(), ":", ::getpid());
   LogEvent(spdlog::level::info, "worker starting",
            {{"server", server},

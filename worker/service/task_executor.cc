@@ -1,5 +1,9 @@
 #include "worker/service/task_executor.h"
 
+#include <fcntl.h>
+#include <sys/file.h>
+#include <unistd.h>
+
 #include <random>
 #include <thread>
 
@@ -75,6 +79,32 @@ std::string TargetOfHref(std::string_view href) {
   return std::string(href);
 }
 
+int RemoveStaleTaskDirs(const fs::path& scratch_dir) {
+  int removed = 0;
+  std::error_code error;
+  for (auto it = fs::directory_iterator(scratch_dir, error);
+       !error && it != fs::directory_iterator(); it.increment(error)) {
+    if (!it->is_directory() || !it->path().filename().string().starts_with("task-")) continue;
+    const fs::path lock_path = it->path() / ".lock";
+    bool stale = false;
+    int fd = ::open(lock_path.c_str(), O_RDONLY | O_CLOEXEC);
+    if (fd >= 0) {
+      stale = ::flock(fd, LOCK_EX | LOCK_NB) == 0;
+      ::close(fd);
+    } else {
+      std::error_code time_error;
+      auto age = fs::file_time_type::clock::now() - fs::last_write_time(it->path(), time_error);
+      stale = !time_error && age > std::chrono::minutes(1);
+    }
+    if (stale) {
+      std::error_code remove_error;
+      fs::remove_all(it->path(), remove_error);
+      if (!remove_error) ++removed;
+    }
+  }
+  return removed;
+}
+
 template <typename Call>
 absl::Status TaskExecutor::WithRetries(std::string_view what, Call&& call) {
   std::chrono::milliseconds delay = options_.retry_delay;
@@ -136,6 +166,15 @@ TaskOutcome TaskExecutor::Run(const core::Task& task) {
 
   absl::StatusOr<core::TaskDir> dir = core::TaskDir::Create(root);
   if (!dir.ok()) return ReportFailure(task, MessageOf(dir.status()), true);
+  // Held while the task runs, so RemoveStaleTaskDirs of another worker leaves the directory alone
+  // and a directory whose lock is free is known to be left over.
+  struct LockFile {
+    int fd = -1;
+    ~LockFile() {
+      if (fd >= 0) ::close(fd);
+    }
+  } lock{::open((root / ".lock").c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0600)};
+  if (lock.fd >= 0) ::flock(lock.fd, LOCK_EX);
 
   // Pending progress and log to send with the next heartbeat.
   HeartbeatRequest pending;

@@ -48,6 +48,12 @@ std::string StageFailureMessage(const ChildExit& exit, std::string_view last_std
 // "http://host:port/..." hrefs as well.
 std::string TargetOfHref(std::string_view href);
 
+// Removes task directories in `scratch_dir` left by workers that died (kill -9, power loss):
+// a running task holds an flock on DIR/.lock, so a directory whose lock can be taken is stale.
+// Directories without a lock file are removed only when older than a minute (one may be just
+// being created). Returns how many were removed.
+int RemoveStaleTaskDirs(const std::filesystem::path& scratch_dir);
+
 class TaskExecutor {
  public:
   // `abandon` (may be null) is polled while the stage runs: when it turns true the stage is

@@ -2,6 +2,8 @@
 // against an in-process fake of the worker endpoints.
 #include "worker/service/task_executor.h"
 
+#include <fcntl.h>
+#include <sys/file.h>
 #include <unistd.h>
 
 #include <cstdlib>
@@ -231,6 +233,28 @@ TEST_F(TaskExecutorTest, ValidateOfABadManifestNamesTheField) {
   EXPECT_FALSE(api_.fail_retryable);
   EXPECT_THAT(api_.fail_message, ::testing::Not(IsEmpty()));
   EXPECT_THAT(api_.log, Contains(HasSubstr("error: ")));
+}
+
+TEST_F(TaskExecutorTest, RemovesOnlyStaleTaskDirectories) {
+  const fs::path stale = options_.scratch_dir / "task-dead-1-x";
+  const fs::path running = options_.scratch_dir / "task-live-1-y";
+  const fs::path fresh_unlocked = options_.scratch_dir / "task-new-1-z";
+  const fs::path other = options_.scratch_dir / "not-a-task";
+  for (const fs::path& dir : {stale, running, fresh_unlocked, other}) fs::create_directories(dir);
+  core::WriteFileAtomically(stale / ".lock", "").IgnoreError();
+  core::WriteFileAtomically(running / ".lock", "").IgnoreError();
+  int held = ::open((running / ".lock").c_str(), O_RDWR);
+  ASSERT_GE(held, 0);
+  ASSERT_EQ(::flock(held, LOCK_EX), 0);
+  EXPECT_EQ(RemoveStaleTaskDirs(options_.scratch_dir), 1);
+  EXPECT_FALSE(fs::exists(stale));
+  EXPECT_TRUE(fs::exists(running));
+  EXPECT_TRUE(fs::exists(fresh_unlocked));  // no lock file, but younger than a minute
+  EXPECT_TRUE(fs::exists(other));
+  ::close(held);
+  fs::last_write_time(fresh_unlocked, fs::file_time_type::clock::now() - std::chrono::minutes(5));
+  EXPECT_EQ(RemoveStaleTaskDirs(options_.scratch_dir), 2);
+  EXPECT_TRUE(fs::exists(other));
 }
 
 TEST(StageFailureMessage, DescribesEachEnding) {
