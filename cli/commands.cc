@@ -289,7 +289,10 @@ absl::StatusOr<std::string> SubmitBlock(const Connection& connection,
   if (!commit.ok()) return commit.status();
   if (commit->status != 200) return StatusOfAnswer("commit", *commit);
 
-  nlohmann::json request = {{"dataset", dataset_id}, {"options", nlohmann::json::object()}};
+  nlohmann::json request = {
+      {"dataset", dataset_id},
+      {"options",
+       options.extra_options.is_object() ? options.extra_options : nlohmann::json::object()}};
   if (!options.platforms.empty()) request["options"]["platforms"] = options.platforms;
   if (!options.stages.empty()) request["options"]["stages"] = options.stages;
   absl::StatusOr<api::HttpResponse> job =
@@ -590,6 +593,7 @@ int RunBlock(const RunOptions& options) {
   submit.parallel = options.parallel;
   submit.platforms = options.platforms;
   submit.stages = options.stages;
+  submit.extra_options = options.extra_options;
   absl::StatusOr<std::string> job_id = SubmitBlock(connection, submit);
   if (!job_id.ok()) return ReportError(job_id.status());
   std::printf("%s\n", job_id->c_str());
@@ -625,7 +629,7 @@ int CitymeshMain(int argc, char** argv) {
   for (const api::StageSpec& stage : api::PipelineStages()) stage_names.emplace_back(stage.name);
 
   SubmitOptions submit;
-  std::string block_dir, platforms, stages;
+  std::string block_dir, platforms, stages, options_json;
   bool watch_after = false;
   CLI::App* submit_cmd = app.add_subcommand("submit", "upload a block folder and start a job");
   submit_cmd->add_option("BLOCK_DIR", block_dir, "folder with block.json and its files")
@@ -635,6 +639,9 @@ int CitymeshMain(int argc, char** argv) {
       ->check(CLI::Range(1, 64));
   submit_cmd->add_option("--platforms", platforms, "comma list of aerial,mms,backpack");
   submit_cmd->add_option("--stages", stages, "comma list of stages to run (default: all)");
+  submit_cmd->add_option(
+      "--options", options_json,
+      "more job options as a JSON object, e.g. '{\"testing\": {\"seconds\": 3}}'");
 
   std::string job_id;
   bool as_json = false;
@@ -659,6 +666,7 @@ int CitymeshMain(int argc, char** argv) {
   run_cmd->add_option("--workers", run.workers, "local worker processes")->check(CLI::Range(1, 64));
   run_cmd->add_option("--platforms", platforms, "comma list of aerial,mms,backpack");
   run_cmd->add_option("--stages", stages, "comma list of stages to run (default: all)");
+  run_cmd->add_option("--options", options_json, "more job options as a JSON object");
   run_cmd->add_option("--keep-data", keep_data, "use and keep this server data folder");
   run_cmd->add_option("--parallel", run.parallel, "parallel uploads")->check(CLI::Range(1, 64));
 
@@ -681,7 +689,17 @@ int CitymeshMain(int argc, char** argv) {
     stage_list = *parsed;
   }
 
+  nlohmann::json extra_options = nlohmann::json::object();
+  if (!options_json.empty()) {
+    extra_options = nlohmann::json::parse(options_json, nullptr, false);
+    if (!extra_options.is_object()) {
+      std::fprintf(stderr, "citymesh: error: --options must be a JSON object\n");
+      return kExitUsage;
+    }
+  }
+
   if (run_cmd->parsed()) {
+    run.extra_options = extra_options;
     run.block_dir = block_dir;
     run.out_dir = out_dir;
     run.platforms = platform_list;
@@ -699,6 +717,7 @@ int CitymeshMain(int argc, char** argv) {
     submit.block_dir = block_dir;
     submit.platforms = platform_list;
     submit.stages = stage_list;
+    submit.extra_options = extra_options;
     absl::StatusOr<std::string> job = SubmitBlock(connection, submit);
     if (!job.ok()) return ReportError(job.status());
     std::printf("%s\n", job->c_str());

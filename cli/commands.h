@@ -28,7 +28,10 @@ struct SubmitOptions {
   uint64_t chunk_bytes = 8ull << 20;
   std::vector<std::string> platforms;  // empty: the server's default (all)
   std::vector<std::string> stages;     // empty: every stage
-  int max_attempts = 8;                // per chunk, on connection errors and 5xx
+  // More job options (job_request.schema.json "options"), e.g. {"testing": {"seconds": 3}};
+  // platforms/stages above take precedence.
+  nlohmann::json extra_options = nlohmann::json::object();
+  int max_attempts = 8;  // per chunk, on connection errors and 5xx
 };
 
 // Uploads the block and starts a job; returns the job id. Progress on stderr.
@@ -51,6 +54,7 @@ struct RunOptions {
   int workers = 2;
   std::vector<std::string> platforms;
   std::vector<std::string> stages;
+  nlohmann::json extra_options = nlohmann::json::object();
   std::optional<std::filesystem::path> keep_data;  // use and keep this data directory
   int parallel = 4;
   double server_start_timeout_s = 60;

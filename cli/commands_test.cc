@@ -32,6 +32,9 @@ TEST(CitymeshMain, UsageErrorsExitWithTwo) {
             kExitUsage);  // unknown platform
   EXPECT_EQ(Main({"--server", "http://127.0.0.1:1", "--token", "t", "submit", "/nonexistent"}),
             kExitUsage);  // no block.json there
+  EXPECT_EQ(Main({"--server", "http://127.0.0.1:1", "--token", "t", "submit", "/nonexistent",
+                  "--options", "[1]"}),
+            kExitUsage);  // options not an object
   EXPECT_EQ(Main({"--help"}), kExitOk);
 }
 

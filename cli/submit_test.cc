@@ -225,6 +225,7 @@ class SubmitTest : public ::testing::Test {
     options_.chunk_bytes = 64 * 1024;
     options_.parallel = 2;
     options_.platforms = {"aerial"};
+    options_.extra_options = {{"testing", {{"seconds", 1}}}, {"platforms", {"mms"}}};
   }
   void TearDown() override {
     if (dir_.filename().string().starts_with("citymesh_submit_test_")) fs::remove_all(dir_);
@@ -256,6 +257,7 @@ TEST_F(SubmitTest, UploadsEveryFileInChunksThroughFaults) {
   EXPECT_THAT(server.content_ranges, Contains("bytes 262144-299999/300000"));
   EXPECT_EQ(server.job_request["dataset"], "ds1");
   EXPECT_EQ(server.job_request["options"]["platforms"], nlohmann::json({"aerial"}));
+  EXPECT_EQ(server.job_request["options"]["testing"]["seconds"], 1);
 }
 
 TEST_F(SubmitTest, ResumesAPartlyStoredFileFromItsOffset) {
