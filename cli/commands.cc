@@ -1,5 +1,6 @@
 #include "cli/commands.h"
 
+#include <signal.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -31,6 +32,18 @@ namespace fs = std::filesystem;
 namespace {
 
 absl::string_view AbslView(std::string_view text) { return {text.data(), text.size()}; }
+
+// Set by SIGINT/SIGTERM during `citymesh run`: uploads and watching stop, the embedded server is
+// told to stop (by the handler itself, kill() being async-signal-safe), and RunBlock cleans up.
+std::atomic<bool> g_interrupted{false};
+std::atomic<pid_t> g_embedded_server{0};
+
+extern "C" void OnInterrupt(int) {
+  g_interrupted = true;
+  if (pid_t pid = g_embedded_server.load(); pid > 0) ::kill(pid, SIGTERM);
+}
+
+absl::Status Interrupted() { return absl::CancelledError("interrupted"); }
 std::string MessageOf(const absl::Status& status) { return std::string(status.message()); }
 
 // Percent-encodes each segment of a '/'-separated path, keeping the slashes.
@@ -84,6 +97,7 @@ absl::Status UploadFile(api::HttpClient& client, const std::string& dataset_id,
   };
   int failures = 0;
   auto retry_or_give_up = [&](const std::string& why) -> absl::Status {
+    if (g_interrupted) return Interrupted();
     if (++failures >= options.max_attempts) {
       return absl::UnavailableError(
           absl::StrCat(name, ": upload failed after ", failures, " attempts: ", why));
@@ -267,7 +281,7 @@ absl::StatusOr<std::string> SubmitBlock(const Connection& connection,
   for (int t = 0; t < thread_count; ++t) {
     threads.emplace_back([&] {
       api::HttpClient worker_client(connection.server, connection.token);
-      for (size_t i = next++; i < pending.size() && !failed; i = next++) {
+      for (size_t i = next++; i < pending.size() && !failed && !g_interrupted; i = next++) {
         absl::Status s = UploadFile(worker_client, dataset_id, pending[i].name, pending[i].local,
                                     pending[i].size, options, progress);
         if (!s.ok()) {
@@ -283,6 +297,7 @@ absl::StatusOr<std::string> SubmitBlock(const Connection& connection,
   for (std::thread& thread : threads) thread.join();
   progress.Finish();
   if (!first_error.ok()) return first_error;
+  if (g_interrupted) return Interrupted();
 
   absl::StatusOr<api::HttpResponse> commit =
       client.Request("POST", absl::StrCat("/v1/datasets/", dataset_id, "/commit"));
@@ -334,6 +349,7 @@ absl::StatusOr<nlohmann::json> WatchJob(const Connection& connection, const std:
           return true;
         });
     if (done) return last;
+    if (g_interrupted) return Interrupted();
     if (stream.ok() && stream->status >= 400 && stream->status < 500 && stream->status != 404 &&
         stream->status != 405 && stream->status != 501) {
       return StatusOfAnswer(absl::StrCat("job ", job_id), *stream);
@@ -482,6 +498,7 @@ namespace {
 
 int ReportError(const absl::Status& status) {
   std::fprintf(stderr, "citymesh: error: %s\n", MessageOf(status).c_str());
+  if (status.code() == absl::StatusCode::kCancelled) return 130;  // as a shell reports SIGINT
   return status.code() == absl::StatusCode::kInvalidArgument ||
                  status.code() == absl::StatusCode::kFailedPrecondition
              ? kExitUsage
@@ -556,8 +573,17 @@ int RunBlock(const RunOptions& options) {
   if (!server.ok()) return ReportError(server.status());
   struct StopServer {
     pid_t pid;
-    ~StopServer() { StopProcess(pid, std::chrono::seconds(20)); }
+    ~StopServer() {
+      StopProcess(pid, std::chrono::seconds(20));
+      g_embedded_server = 0;
+    }
   } stop_server{*server};
+  g_embedded_server = *server;
+  struct sigaction action {};
+  action.sa_handler = OnInterrupt;
+  sigemptyset(&action.sa_mask);
+  ::sigaction(SIGINT, &action, nullptr);
+  ::sigaction(SIGTERM, &action, nullptr);
 
   // server.json appears once the server listens; it names the port it got.
   const fs::path server_json = data_dir / "server.json";
@@ -573,6 +599,7 @@ int RunBlock(const RunOptions& options) {
         break;
       }
     }
+    if (g_interrupted) return ReportError(Interrupted());
     if (ExitedStatus(*server)) {
       std::fprintf(stderr, "citymesh: error: citymesh-server exited while starting:\n%s",
                    TailOfFile(log_path, 20).c_str());

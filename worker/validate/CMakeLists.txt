@@ -5,7 +5,7 @@ if(TARGET citymesh_api)
     SOURCES validate.cc
     DEPS citymesh_api citymesh_worker_core absl::status absl::statusor absl::strings
          nlohmann_json::nlohmann_json
-    PRIVATE_DEPS opencv_core opencv_imgcodecs)
+    PRIVATE_DEPS opencv_core opencv_imgcodecs TBB::tbb)
   target_include_directories(citymesh_validate SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 
   add_citymesh_test(worker validate SOURCES validate_test.cc

@@ -1,8 +1,12 @@
 #include "worker/validate/validate.h"
 
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+
 #include <chrono>
 #include <fstream>
 #include <map>
+#include <mutex>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <set>
@@ -310,33 +314,46 @@ ValidateSummary InspectBlock(const ValidateOptions& options, const ValidateInput
   for (const api::Sensor& sensor : block.sensors) {
     if (sensor.mask) mask_users[*sensor.mask].insert(&sensor);
   }
-  const size_t total_steps = block.images.size() + 1;
+  // Counts and mask users first (cheap, in order), then the files in parallel: decoding
+  // dominates and every image is independent.
+  std::vector<const api::Sensor*> image_sensor(block.images.size(), nullptr);
   for (size_t i = 0; i < block.images.size(); ++i) {
     const api::Image& image = block.images[i];
-    progress.Report(static_cast<double>(i) / total_steps,
-                    absl::StrCat("image ", i + 1, "/", block.images.size(), ": ", image.file));
-    const api::Sensor* sensor =
-        sensor_by_id.count(image.sensor) ? sensor_by_id[image.sensor] : nullptr;
-    if (sensor == nullptr) {  // ParseBlock rejects this; kept so a change there cannot crash us
+    auto it = sensor_by_id.find(image.sensor);
+    if (it ==
+        sensor_by_id.end()) {  // ParseBlock rejects this; kept so a change there cannot crash us
       issues.Error(absl::StrCat("/images/", i, "/sensor"),
                    absl::StrCat("/images/", i, "/sensor: unknown sensor '", image.sensor, "'"));
       continue;
     }
-    ++summary.images_per_sensor[sensor->id];
-    ++summary.images_per_platform[std::string(api::PlatformName(sensor->platform))];
-    if (image.mask) mask_users[*image.mask].insert(sensor);
-    if (!present.count(image.file)) continue;
+    image_sensor[i] = it->second;
+    ++summary.images_per_sensor[it->second->id];
+    ++summary.images_per_platform[std::string(api::PlatformName(it->second->platform))];
+    if (image.mask) mask_users[*image.mask].insert(it->second);
+  }
+  struct ImageResult {
+    std::vector<ValidateIssue> errors;
+    int64_t bytes = 0;
+  };
+  std::vector<ImageResult> results(block.images.size());
+  std::mutex progress_mutex;
+  size_t images_done = 0;
+  const double total_steps = static_cast<double>(block.images.size() + 1);
+  auto check_image = [&](size_t i) {
+    const api::Image& image = block.images[i];
+    const api::Sensor* sensor = image_sensor[i];
+    ImageResult& result = results[i];
+    auto error = [&](std::string message) {
+      result.errors.push_back({image.file, absl::StrCat(image.file, ": ", message)});
+    };
+    if (sensor == nullptr || !present.count(image.file)) return;
     std::optional<std::string> data = ReadWholeFile(inputs.dataset_dir / image.file);
-    if (!data) {
-      issues.Error(image.file, absl::StrCat(image.file, ": cannot be read"));
-      continue;
-    }
-    summary.bytes_read += static_cast<int64_t>(data->size());
+    if (!data) return error("cannot be read");
+    result.bytes = static_cast<int64_t>(data->size());
     if (options.verify_sha256 && image.sha256) {
       std::string actual = api::Sha256Hex(*data);
       if (actual != absl::AsciiStrToLower(*image.sha256)) {
-        issues.Error(image.file, absl::StrCat(image.file, ": sha256 ", actual,
-                                              " differs from the manifest's ", *image.sha256));
+        error(absl::StrCat("sha256 ", actual, " differs from the manifest's ", *image.sha256));
       }
     }
     cv::Mat decoded;
@@ -346,20 +363,31 @@ ValidateSummary InspectBlock(const ValidateOptions& options, const ValidateInput
       if (e.code == cv::Error::StsNoMem) throw std::bad_alloc();
       decoded.release();
     }
-    if (decoded.empty()) {
-      issues.Error(image.file, absl::StrCat(image.file, ": not a decodable image"));
-      continue;
-    }
+    if (decoded.empty()) return error("not a decodable image");
     if (IsJpeg(*data) && !JpegHasEndMarker(*data)) {
-      issues.Error(image.file,
-                   absl::StrCat(image.file, ": truncated JPEG (no end-of-image marker)"));
-      continue;
+      return error("truncated JPEG (no end-of-image marker)");
     }
     if (decoded.cols != sensor->width || decoded.rows != sensor->height) {
-      issues.Error(image.file,
-                   absl::StrCat(image.file, ": image is ", SizeText(decoded.cols, decoded.rows),
-                                " pixels but sensor '", sensor->id, "' is ",
-                                SizeText(sensor->width, sensor->height)));
+      error(absl::StrCat("image is ", SizeText(decoded.cols, decoded.rows), " pixels but sensor '",
+                         sensor->id, "' is ", SizeText(sensor->width, sensor->height)));
+    }
+  };
+  tbb::parallel_for(tbb::blocked_range<size_t>(0, block.images.size(), 1),
+                    [&](const tbb::blocked_range<size_t>& range) {
+                      for (size_t i = range.begin(); i != range.end(); ++i) {
+                        check_image(i);
+                        // Under the lock, so the reported fractions only grow.
+                        std::lock_guard lock(progress_mutex);
+                        ++images_done;
+                        progress.Report(images_done / total_steps,
+                                        absl::StrCat("image ", i + 1, "/", block.images.size(),
+                                                     ": ", block.images[i].file));
+                      }
+                    });
+  for (ImageResult& result : results) {  // manifest order, whatever order the threads ran in
+    summary.bytes_read += result.bytes;
+    for (ValidateIssue& issue : result.errors) {
+      issues.Error(std::move(issue.field), std::move(issue.message));
     }
   }
   for (const auto& [mask, users] : mask_users) {

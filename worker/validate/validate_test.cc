@@ -167,6 +167,28 @@ TEST_F(ValidateTest, WrongImageSizeNamesFileAndSensor) {
   EXPECT_EQ(api::FieldOf(status), "images/mms/0000.png");
 }
 
+TEST_F(ValidateTest, ManyImagesAreCheckedInParallelAndReportedInManifestOrder) {
+  nlohmann::json image = block_["images"][2];
+  for (int i = 0; i < 40; ++i) {
+    std::string file = "images/many/" + std::to_string(i) + ".png";
+    cv::Mat pixels = NoiseImage(kWidth, (i == 7 || i == 30) ? kHeight - 1 : kHeight, CV_8UC3);
+    WriteImage(dir_ / file, pixels);
+    image["file"] = file;
+    block_["images"].push_back(image);
+  }
+  ValidateSummary summary = Inspect();
+  ASSERT_EQ(summary.error_count, 2);
+  EXPECT_EQ(summary.errors[0].field, "images/many/7.png");
+  EXPECT_EQ(summary.errors[1].field, "images/many/30.png");
+  EXPECT_EQ(summary.images_per_sensor.at("mms-front"), 42);
+  // One report per image, fractions never going back.
+  auto entries = progress_.entries();
+  EXPECT_GE(entries.size(), 44u);
+  for (size_t i = 1; i < entries.size(); ++i) {
+    EXPECT_GE(entries[i].fraction, entries[i - 1].fraction) << i;
+  }
+}
+
 TEST_F(ValidateTest, UndecodableAndTruncatedImages) {
   WriteBytes(dir_ / "images/mms/0001.png", "this is not a PNG at all");
   std::string jpeg = ReadBytes(dir_ / "images/uav/0001.jpg");
