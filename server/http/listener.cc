@@ -31,7 +31,11 @@ struct Shared {
 class Session : public std::enable_shared_from_this<Session> {
  public:
   Session(tcp::socket socket, Shared& shared)
-      : stream_(std::move(socket)), shared_(shared), timer_(stream_.get_executor()) {}
+      : stream_(std::move(socket)), shared_(shared), timer_(stream_.get_executor()) {
+    // Beast reads into the free capacity of this buffer (at most 64 KiB per read): without a
+    // reserve it stays at a few hundred bytes and a 1 GiB upload takes millions of reads.
+    buffer_.reserve(256 * 1024);
+  }
 
   void Start() {
     net::dispatch(stream_.get_executor(),
@@ -414,7 +418,7 @@ class Session : public std::enable_shared_from_this<Session> {
   beast::tcp_stream stream_;
   Shared& shared_;
   net::steady_timer timer_;
-  beast::flat_buffer buffer_{64 * 1024};
+  beast::flat_buffer buffer_;
   std::optional<http::request_parser<http::buffer_body>> parser_;
   Request request_;
   Plan plan_;
