@@ -206,6 +206,8 @@ struct HttpClient::Impl {
   // unsolicited answer such as 408); detecting it before sending avoids resending a request.
   bool IdleConnectionAlive() {
     if (!stream || !stream->socket().is_open()) return false;
+    // Bytes left over after the last answer mean the peer and this client are out of step.
+    if (buffer.size() > 0) return false;
     char c;
     ssize_t n = ::recv(stream->socket().native_handle(), &c, 1, MSG_PEEK | MSG_DONTWAIT);
     if (n < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) return true;
