@@ -411,6 +411,24 @@ absl::StatusOr<Block> ParseBlock(const json& j) {
   return b;
 }
 
+absl::StatusOr<Block> ParseTruthCameras(const json& j) {
+  if (!j.is_object()) return Bad("", "truth cameras must be a JSON object");
+  auto format = j.find("format");
+  if (format == j.end() || *format != kTruthCamerasFormat) {
+    return Bad("/format", absl::StrCat("must be \"", ToAbsl(kTruthCamerasFormat), "\""));
+  }
+  // Same members as a block, so the block schema and checks apply once the two members that
+  // differ are filled in; the pointers in errors stay those of the truth file.
+  json as_block = j;
+  as_block["format"] = std::string(kBlockFormat);
+  if (!as_block.contains("name")) as_block["name"] = "truth";
+  absl::StatusOr<Block> b = ParseBlock(as_block);
+  if (!b.ok()) return b.status();
+  b->format = std::string(kTruthCamerasFormat);
+  if (!j.contains("name")) b->name.clear();
+  return b;
+}
+
 absl::StatusOr<Block> ParseBlockText(std::string_view text) {
   absl::StatusOr<json> j = ParseJsonText(text);
   if (!j.ok()) return j.status();

@@ -116,6 +116,12 @@ Eigen::Vector3d OpkFromWorldFromCam(const Eigen::Matrix3d& world_from_cam);
 // also in the status payload (problem.h FieldOf).
 absl::StatusOr<Block> ParseBlock(const nlohmann::json& json);
 
+// Simulator truth (truth/cameras.json, DESIGN.md §4): the block's "sensors" and "images" with
+// the true values, format "citymesh-truth-cameras/1", no name. Read with the same parser and
+// checks as a block; the result has format kTruthCamerasFormat and no gcps/reference/regions.
+inline constexpr std::string_view kTruthCamerasFormat = "citymesh-truth-cameras/1";
+absl::StatusOr<Block> ParseTruthCameras(const nlohmann::json& json);
+
 // Parses JSON text first (malformed JSON → InvalidArgument with field ""), then ParseBlock.
 absl::StatusOr<Block> ParseBlockText(std::string_view text);
 

@@ -1,9 +1,9 @@
 #include "api/block.h"
 
-#include <Eigen/LU>
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <Eigen/LU>
 #include <cmath>
 #include <functional>
 #include <iostream>
@@ -179,6 +179,23 @@ TEST(OpkTest, BlockAcceptsOpkInsteadOfMatrix) {
   EXPECT_EQ(FieldOf(b.status()), "/images/1/world_from_cam") << b.status();
   j["images"][1]["opk_deg"] = {1, 2};
   EXPECT_EQ(FieldOf(ParseBlock(j).status()), "/images/1/opk_deg");
+}
+
+TEST(BlockTest, TruthCamerasUseTheSameParser) {
+  json truth = CanonicalBlock();
+  truth["format"] = "citymesh-truth-cameras/1";
+  for (const char* k : {"name", "gcps", "reference", "regions"}) truth.erase(k);
+  absl::StatusOr<Block> b = ParseTruthCameras(truth);
+  ASSERT_TRUE(b.ok()) << b.status();
+  EXPECT_EQ(b->format, kTruthCamerasFormat);
+  EXPECT_EQ(b->name, "");
+  EXPECT_EQ(b->images.size(), 2u);
+  truth["images"][1]["sensor"] = "nope";
+  EXPECT_EQ(FieldOf(ParseTruthCameras(truth).status()), "/images/1/sensor");
+  EXPECT_EQ(FieldOf(ParseTruthCameras(CanonicalBlock()).status()), "/format");
+  // A truth file is not a block.
+  truth["images"][1]["sensor"] = "mms-front";
+  EXPECT_EQ(FieldOf(ParseBlock(truth).status()), "/format");
 }
 
 TEST(BlockTest, FilesListsEveryReferencedFileOnce) {
