@@ -91,6 +91,10 @@ cv::Mat Decode(const std::string& data) {
 
 std::string SizeText(int width, int height) { return absl::StrCat(width, "x", height); }
 
+std::string GcpRoleText(api::GcpRole role) {
+  return role == api::GcpRole::kControl ? "control" : "check";
+}
+
 }  // namespace
 
 absl::Status ValidateOptions::Check() const {
@@ -428,7 +432,7 @@ ValidateSummary InspectBlock(const ValidateOptions& options, const ValidateInput
     }
   }
 
-  // 4. Ground control: observations inside their image, every GCP observed.
+  // 4. Ground control: observations inside their image; unobserved or weak GCPs are warned about.
   for (size_t g = 0; g < block.gcps.size(); ++g) {
     const api::Gcp& gcp = block.gcps[g];
     const std::string pointer = absl::StrCat("/gcps/", g);
@@ -455,9 +459,13 @@ ValidateSummary InspectBlock(const ValidateOptions& options, const ValidateInput
       }
       ++valid_observations;
     }
+    // A GCP nobody sees is not wrong data (a survey often measures more points than the images
+    // cover, and simulated blocks do the same); it is only of no use, so it is a warning, as is a
+    // control GCP with fewer observations than bundle adjustment needs (SfM makes that an error
+    // when too few usable control points remain).
     if (gcp.observations.empty()) {
-      issues.Error(pointer,
-                   absl::StrCat(pointer, ": GCP '", gcp.id, "' is not observed in any image"));
+      issues.Warning(pointer, absl::StrCat(pointer, ": ", GcpRoleText(gcp.role), " GCP '", gcp.id,
+                                           "' is not observed in any image; it is not used"));
     } else if (gcp.role == api::GcpRole::kControl &&
                valid_observations < options.min_control_observations) {
       issues.Warning(pointer,

@@ -2,8 +2,9 @@
 // (inputs/dataset/block.json) through api::ParseBlock (schema, then cross-field checks) and then
 // checks what only the files can tell: every referenced file present, every image decodable with
 // exactly its sensor's size, masks single-channel with the sensor's size, sha256 as declared,
-// GCP observations inside their image, the reference cloud's header readable. Every problem is
-// listed (the stage does not stop at the first), as an error or a warning.
+// GCP observations inside their image (unobserved or weak GCPs are warnings), the reference cloud's
+// header readable. Every problem is listed (the stage does not stop at the first), as an error or a
+// warning.
 #pragma once
 
 #include <cstdint>
@@ -22,8 +23,8 @@ namespace citymesh::validate {
 
 struct ValidateOptions {
   bool verify_sha256 = true;  // hash every image whose manifest entry gives a sha256
-  // Fewer observations of a control GCP than this is a warning (SfM later needs them); a GCP
-  // observed in no image at all is always an error.
+  // Fewer observations of a control GCP than this is a warning (SfM later needs them), as is a
+  // GCP observed in no image at all.
   int min_control_observations = 2;
   // The summary lists at most this many errors and warnings each (the counts stay exact), so a
   // block with 100 000 broken images still has a readable summary.

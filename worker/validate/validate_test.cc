@@ -264,11 +264,16 @@ TEST_F(ValidateTest, ControlGcpWithOneObservationIsAWarning) {
   EXPECT_EQ(summary.warning_count, 1);
 }
 
-TEST_F(ValidateTest, UnobservedGcpIsAnError) {
+TEST_F(ValidateTest, UnobservedGcpIsAWarning) {
   block_["gcps"][1]["observations"] = nlohmann::json::array();
+  block_["gcps"][0].erase("observations");
   ValidateSummary summary = Inspect();
-  ASSERT_FALSE(summary.ok());
-  EXPECT_THAT(summary.errors.front().field, StartsWith("/gcps/1"));
+  EXPECT_TRUE(summary.ok()) << summary.ToJson().dump(2);
+  EXPECT_THAT(summary.warnings,
+              Contains(IssueIs("/gcps/1", "check GCP 'C1' is not observed in any image")));
+  EXPECT_THAT(summary.warnings,
+              Contains(IssueIs("/gcps/0", "control GCP 'G1' is not observed in any image")));
+  EXPECT_EQ(summary.warning_count, 2);
 }
 
 TEST_F(ValidateTest, ManifestErrorsComeFromParseBlockWithTheirPointer) {
