@@ -36,10 +36,8 @@ TEST(Cli, RejectsBadArguments) {
   EXPECT_NE(out.find("--mesh"), std::string::npos) << out;
 }
 
-TEST(Cli, RendersAGivenMeshFromGivenCameras) {
-  const fs::path dir = MakeTempDir("render");
-  // A 10 m cube standing on a ground square, in EPSG:2326-like coordinates.
-  const double x0 = 840000, y0 = 820000;
+// A 10 m cube standing on a ground square, in EPSG:2326 coordinates.
+void WriteCube(const fs::path& dir, double x0, double y0) {
   {
     std::ofstream f(dir / "cube.ply");
     f << "ply\nformat ascii 1.0\nelement vertex 12\nproperty double x\nproperty double y\n"
@@ -52,6 +50,12 @@ TEST(Cli, RendersAGivenMeshFromGivenCameras) {
       << x0 + 60 << " " << y0 + 60 << " 0\n" << x0 - 50 << " " << y0 + 60 << " 0\n";
     f << "4 4 5 6 7\n4 0 1 5 4\n4 1 2 6 5\n4 2 3 7 6\n4 3 0 4 7\n3 8 9 10\n3 8 10 11\n";
   }
+}
+
+TEST(Cli, RendersAGivenMeshFromGivenCameras) {
+  const fs::path dir = MakeTempDir("render");
+  const double x0 = 840000, y0 = 820000;
+  WriteCube(dir, x0, y0);
   {
     nlohmann::json cams;
     cams["sensors"] = {{{"id", "cam"}, {"platform", "mms"}, {"width", 64}, {"height", 48},
@@ -78,6 +82,34 @@ TEST(Cli, RendersAGivenMeshFromGivenCameras) {
   const cv::Vec3b centre = img.at<cv::Vec3b>(24, 32), corner = img.at<cv::Vec3b>(1, 1);
   EXPECT_GT(corner[0], corner[2]) << "sky is bluish";
   EXPECT_NE(centre, corner);
+  fs::remove_all(dir);
+}
+
+TEST(Cli, PlansExternalScenesAlongGivenPaths) {
+  const fs::path dir = MakeTempDir("scene");
+  const double x0 = 840000, y0 = 820000;
+  WriteCube(dir, x0, y0);
+  nlohmann::json paths;
+  paths["mms"] = {{x0 - 20, y0 - 10}, {x0 + 30, y0 - 10}};
+  paths["backpack"] = {{x0 - 5, y0 + 15}, {x0 + 15, y0 + 15}};
+  std::ofstream(dir / "paths.json") << paths.dump();
+  int rc = 0;
+  const std::string scene = "--scene " + (dir / "cube.ply").string();
+  std::string out = Capture(scene + " --paths " + (dir / "paths.json").string() + " --dry-run --quiet", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  const nlohmann::json summary = nlohmann::json::parse(out);
+  EXPECT_GT(summary.at("aerial").get<int>(), 0);
+  EXPECT_EQ(summary.at("mms").get<int>() % 6, 0);
+  EXPECT_GT(summary.at("mms").get<int>(), 0);
+  EXPECT_GT(summary.at("backpack").get<int>(), 0);
+  out = Capture("--paths " + (dir / "paths.json").string() + " --dry-run", &rc);
+  EXPECT_EQ(rc, 2);
+  EXPECT_NE(out.find("--scene"), std::string::npos) << out;
+  paths["mms"] = {{x0 + 5000, y0}, {x0 + 5010, y0}};
+  std::ofstream(dir / "bad.json") << paths.dump();
+  out = Capture(scene + " --paths " + (dir / "bad.json").string() + " --dry-run", &rc);
+  EXPECT_EQ(rc, 2);
+  EXPECT_NE(out.find("outside the scene"), std::string::npos) << out;
   fs::remove_all(dir);
 }
 

@@ -14,12 +14,15 @@ int main(int argc, char** argv) {
                "ground truth, deterministic for a seed"};
   app.set_version_flag("--version", "citymesh-simulate 0.1");
   SimulateOptions so;
-  std::string scene_file;
   app.add_option("--preset", so.preset, "tiny | small | city")
       ->check(CLI::IsMember({"tiny", "small", "city"}));
   app.add_option("--seed", so.seed, "random seed; the same seed gives byte-identical output");
   app.add_option("--out", so.out_dir, "output block folder");
-  app.add_option("--scene", scene_file, "external scene (not supported yet; see README)");
+  app.add_option("--scene", so.scene_file, "external scene mesh (.ply) instead of the city")
+      ->check(CLI::ExistingFile);
+  app.add_option("--paths", so.paths_file,
+                 "with --scene: JSON {\"mms\": [[x,y],...], \"backpack\": [[x,y],...]}")
+      ->check(CLI::ExistingFile);
   app.add_flag("--contact-sheet", so.contact_sheet, "also write contact_sheet.png");
   app.add_option("--spp", so.samples_per_pixel, "samples per pixel (square numbers: 4, 9, ...)")
       ->check(CLI::Range(1, 64));
@@ -37,6 +40,7 @@ int main(int argc, char** argv) {
   app.add_option("--backpack-drift", so.gnss.backpack_drift_m_per_sqrt_m,
                  "backpack random-walk drift, m per sqrt(m)");
   app.add_flag("--quiet", so.quiet, "no progress on stderr");
+  app.add_flag("--dry-run", so.dry_run, "plan the survey and print the image counts only");
 
   RenderMeshOptions ro;
   CLI::App* render = app.add_subcommand("render", "render a mesh from given cameras");
@@ -54,12 +58,7 @@ int main(int argc, char** argv) {
       std::printf("rendered %d images into %s\n", n, ro.out_dir.c_str());
       return 0;
     }
-    if (!scene_file.empty()) {
-      std::fprintf(stderr, "citymesh-simulate: --scene: external scenes are not supported yet; "
-                           "use the render subcommand to image a given mesh\n");
-      return 2;
-    }
-    if (so.out_dir.empty()) {
+    if (so.out_dir.empty() && !so.dry_run) {
       std::fprintf(stderr, "citymesh-simulate: --out DIR is required (see --help)\n");
       return 2;
     }

@@ -25,9 +25,10 @@ double PingPong(double s, double a, double b) {
 }  // namespace
 
 void AddMovingObjects(const Scene& scene, double time_s, const Vec3& camera, double keep_clear_m,
-                      uint64_t seed, DynamicSet* out) {
+                      double max_range_m, uint64_t seed, DynamicSet* out) {
   auto clear = [&](const Vec3& p) {
-    return (p.head<2>() - camera.head<2>()).norm() >= keep_clear_m;
+    const double d = (p.head<2>() - camera.head<2>()).norm();
+    return d >= keep_clear_m && d <= max_range_m;
   };
   // Time relative to a fixed epoch keeps the phase arithmetic well inside double precision.
   const double t = time_s - 1.4e9;

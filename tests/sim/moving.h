@@ -19,9 +19,10 @@ struct DynamicSet {
 };
 
 // Moving objects at `time_s`; objects closer than `keep_clear_m` (horizontally) to `camera`
-// step aside — a pedestrian does not walk through the backpack operator.
+// step aside — a pedestrian does not walk through the backpack operator. Objects farther than
+// `max_range_m` are left out: a few pixels at most, and every ray would pay for them.
 void AddMovingObjects(const Scene& scene, double time_s, const Vec3& camera, double keep_clear_m,
-                      uint64_t seed, DynamicSet* out);
+                      double max_range_m, uint64_t seed, DynamicSet* out);
 
 // The platform's own body at a station (nothing for the UAV).
 void AddRigBody(const Station& station, DynamicSet* out);

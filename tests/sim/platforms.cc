@@ -118,7 +118,7 @@ void AddShots(Survey& s, const Station& st, int station_index) {
   }
 }
 
-void PlanTerrestrial(Survey& s, const Scene& scene, Platform p, const TerrestrialPlan& plan) {
+void PlanTerrestrial(Survey& s, Platform p, const TerrestrialPlan& plan) {
   double t = ParseUtc(plan.start_utc);
   double dist = 0;
   int index = 0;
@@ -130,7 +130,7 @@ void PlanTerrestrial(Survey& s, const Scene& scene, Platform p, const Terrestria
       st.platform = p;
       st.index = index++;
       st.time_s = t;
-      st.position = Vec3(pt.x(), pt.y(), scene.GroundHeight(pt.x(), pt.y()));
+      st.position = pt;  // paths carry the walking / driving surface height
       st.yaw = std::atan2(tangent.y(), tangent.x());
       st.distance_m = dist;
       s.stations.push_back(st);
@@ -221,8 +221,8 @@ Survey PlanSurvey(const Scene& scene, const AerialPlan& a, const TerrestrialPlan
       t += 25.0;  // turn
     }
   }
-  PlanTerrestrial(s, scene, Platform::kMms, mms);
-  PlanTerrestrial(s, scene, Platform::kBackpack, bp);
+  PlanTerrestrial(s, Platform::kMms, mms);
+  PlanTerrestrial(s, Platform::kBackpack, bp);
   return s;
 }
 

@@ -235,9 +235,11 @@ SampleResult Shade(const ShadeContext& c, const Vec3& org, const Vec3& dir, doub
     const double r1 = stratum, r2 = rng.Uniform();
     const double phi = 2 * kPi * r1, sr = std::sqrt(r2);
     const Vec3 d = (a * (std::cos(phi) * sr) + b * (std::sin(phi) * sr) + n * std::sqrt(1 - r2));
-    constexpr float kReach = 15.f;
-    const Hit ao = depth == 0 ? c.tracer.Intersect(o, d, 0.f, kReach, &c.dyn) : Hit{};
-    const float vis = ao.valid ? 0.2f + 0.8f * ao.t / kReach : 1.f;
+    // Two nested any-hit tests (cheaper than a closest hit) give a soft fall-off: blocked
+    // within 4 m -> 0.25, within 15 m -> 0.6, open -> 1.
+    float vis = 1.f;
+    if (depth == 0 && c.tracer.Occluded(o, d, 0.f, 15.f, &c.dyn))
+      vis = c.tracer.Occluded(o, d, 0.f, 4.f, &c.dyn) ? 0.25f : 0.6f;
     light += c.look.sky * (vis * static_cast<float>(0.75 + 0.25 * n.z()));
   }
   // Light bounced off the sunlit ground onto walls.

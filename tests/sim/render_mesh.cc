@@ -36,26 +36,21 @@ double ParseIsoTime(const std::string& t) {
 
 }  // namespace
 
-int RenderMesh(const RenderMeshOptions& opt) {
-  if (opt.mesh_file.empty() || opt.cameras_file.empty() || opt.out_dir.empty())
-    throw std::invalid_argument("render needs --mesh, --cameras and --out");
-  const std::string ext = fs::path(opt.mesh_file).extension().string();
+Scene SceneFromPly(const std::string& file) {
+  const std::string ext = fs::path(file).extension().string();
   if (ext != ".ply" && ext != ".PLY")
-    throw std::invalid_argument("--mesh: only .ply meshes are supported, got '" + ext + "'");
-  const PlyMesh mesh = ReadPly(opt.mesh_file);
-  if (mesh.faces.empty()) throw std::invalid_argument(opt.mesh_file + ": mesh has no faces");
-  std::ifstream cf(opt.cameras_file);
-  if (!cf) throw std::invalid_argument("cannot open --cameras " + opt.cameras_file);
-  const nlohmann::json cams = nlohmann::json::parse(cf);
-  if (!cams.contains("sensors") || !cams.contains("images"))
-    throw std::invalid_argument(opt.cameras_file + ": needs 'sensors' and 'images'");
-
+    throw std::invalid_argument("only .ply meshes are supported, got '" + file + "'");
+  const PlyMesh mesh = ReadPly(file);
+  if (mesh.faces.empty()) throw std::invalid_argument(file + ": mesh has no faces");
   // Work in a local frame around the mesh so floats keep millimetres (DESIGN.md §4).
   Vec3 lo = mesh.vertices.front(), hi = lo;
   for (const Vec3& v : mesh.vertices) lo = lo.cwiseMin(v), hi = hi.cwiseMax(v);
-  const Vec3 origin = ((lo + hi) / 2).array().round();
   Scene scene;
-  scene.origin = origin;
+  const bool projected = lo.head<2>().cwiseAbs().maxCoeff() > 1e5;
+  scene.crs = projected ? "EPSG:2326" : "LOCAL";
+  scene.origin = projected ? Vec3(((lo + hi) / 2).array().round()) : Vec3::Zero();
+  scene.origin.z() = projected ? std::round(lo.z()) : 0.0;
+  const Vec3& origin = scene.origin;
   for (const Vec3& v : mesh.vertices) scene.vertices.push_back(v - origin);
   for (size_t f = 0; f < mesh.faces.size(); ++f) {
     scene.faces.push_back(mesh.faces[f]);
@@ -74,6 +69,20 @@ int RenderMesh(const RenderMeshOptions& opt) {
     const Vec3 n = (b - a).cross(c - a);
     scene.face_normal.push_back(n.norm() > 0 ? Vec3(n.normalized()) : Vec3::UnitZ());
   }
+  scene.extent = {lo - origin, hi - origin};
+  return scene;
+}
+
+int RenderMesh(const RenderMeshOptions& opt) {
+  if (opt.mesh_file.empty() || opt.cameras_file.empty() || opt.out_dir.empty())
+    throw std::invalid_argument("render needs --mesh, --cameras and --out");
+  std::ifstream cf(opt.cameras_file);
+  if (!cf) throw std::invalid_argument("cannot open --cameras " + opt.cameras_file);
+  const nlohmann::json cams = nlohmann::json::parse(cf);
+  if (!cams.contains("sensors") || !cams.contains("images"))
+    throw std::invalid_argument(opt.cameras_file + ": needs 'sensors' and 'images'");
+  const Scene scene = SceneFromPly(opt.mesh_file);
+  const Vec3 origin = scene.origin;
   const Tracer tracer(scene);
   DynamicSet empty;
   const Tracer::Dynamic dyn(tracer, empty);

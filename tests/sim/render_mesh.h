@@ -5,6 +5,8 @@
 
 #include <string>
 
+#include "tests/sim/scene.h"
+
 namespace citymesh::sim {
 
 struct RenderMeshOptions {
@@ -18,5 +20,10 @@ struct RenderMeshOptions {
 
 // Returns the number of images written; throws std::exception with a readable message.
 int RenderMesh(const RenderMeshOptions& options);
+
+// A PLY mesh as a simulator scene: shifted to a local frame around its centre, per-face
+// `material` kept when it names a simulator material, procedural plaster otherwise. Meshes whose
+// coordinates exceed 100 km are taken to be in EPSG:2326, smaller ones in a LOCAL frame.
+Scene SceneFromPly(const std::string& file);
 
 }  // namespace citymesh::sim

@@ -92,7 +92,8 @@ struct SceneConfig {
 };
 
 struct Scene {
-  Vec3 origin;  // EPSG:2326 coordinates of the local origin
+  Vec3 origin;  // block-CRS coordinates of the local origin
+  std::string crs = "EPSG:2326";
   std::vector<Vec3> vertices;
   std::vector<std::array<uint32_t, 3>> faces;
   std::vector<Material> face_material;

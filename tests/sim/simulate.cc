@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
@@ -15,6 +16,7 @@
 #include "tests/sim/moving.h"
 #include "tests/sim/random.h"
 #include "tests/sim/render.h"
+#include "tests/sim/render_mesh.h"
 
 namespace citymesh::sim {
 
@@ -22,9 +24,11 @@ namespace fs = std::filesystem;
 using Json = nlohmann::ordered_json;
 
 void SimulateOptions::Check() const {
+  if (!paths_file.empty() && scene_file.empty())
+    throw std::invalid_argument("--paths needs --scene");
   if (preset != "tiny" && preset != "small" && preset != "city")
     throw std::invalid_argument("--preset must be tiny, small or city, not '" + preset + "'");
-  if (out_dir.empty()) throw std::invalid_argument("--out is required");
+  if (out_dir.empty() && !dry_run) throw std::invalid_argument("--out is required");
   if (samples_per_pixel < 1 || samples_per_pixel > 64)
     throw std::invalid_argument("--spp must be in 1..64");
   if (jpeg_quality < 50 || jpeg_quality > 100)
@@ -120,6 +124,60 @@ Preset MakePreset(const std::string& name, const Scene& scene) {
     p.backpack.runs.push_back({scene.sidewalk_paths.at(ring), 0.0,
                                scene.sidewalk_paths.at(ring).Length() - 1.0});
     p.lidar.profile_spacing_m = 0.5;
+  }
+  return p;
+}
+
+Preset MakeExternalPreset(const std::string& name, const Scene& scene, const Tracer& tracer,
+                          const std::string& paths_file) {
+  Preset p;
+  p.name = name;
+  const bool tiny = name == "tiny";
+  p.aerial.width = tiny ? 640 : 800, p.aerial.height = tiny ? 480 : 600;
+  p.aerial.fx = tiny ? 800 : 1000;
+  p.mms.width = p.backpack.width = tiny ? 512 : 640;
+  p.mms.height = p.backpack.height = tiny ? 384 : 480;
+  p.mms.fx = tiny ? 330 : 420, p.backpack.fx = tiny ? 290 : 360;
+  p.mms.spacing_m = 3.0, p.mms.speed_mps = 8.0;
+  p.backpack.spacing_m = tiny ? 3.0 : 1.0, p.backpack.speed_mps = 1.1;
+  p.aerial.start_utc = "2016-11-07T02:31:05Z";
+  p.mms.start_utc = "2019-05-21T06:12:40Z";
+  p.backpack.start_utc = "2019-05-22T01:45:10Z";
+  const Box3& e = scene.extent;
+  p.aerial.height_m = std::max(120.0, e.max.z() + 60.0);
+  const double gsd = p.aerial.height_m / p.aerial.fx;
+  const double base = p.aerial.height * gsd * (1 - p.aerial.forward_overlap);
+  const double gap = p.aerial.width * gsd * (1 - p.aerial.side_overlap);
+  p.aerial.center = Vec2(0.5 * (e.min.x() + e.max.x()), 0.5 * (e.min.y() + e.max.y()));
+  p.aerial.stations_per_strip = static_cast<int>(std::ceil((e.max.x() - e.min.x()) / base)) + 1;
+  p.aerial.strips = static_cast<int>(std::ceil((e.max.y() - e.min.y()) / gap)) + 1;
+  if (paths_file.empty()) return p;
+  std::ifstream f(paths_file);
+  if (!f) throw std::invalid_argument("cannot open --paths " + paths_file);
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(f);
+  } catch (const std::exception& ex) {
+    throw std::invalid_argument("--paths " + paths_file + ": " + ex.what());
+  }
+  for (const char* key : {"mms", "backpack"}) {
+    if (!j.contains(key)) continue;
+    TerrestrialRun run;
+    for (const auto& xy : j.at(key)) {
+      if (!xy.is_array() || xy.size() < 2)
+        throw std::invalid_argument(std::string("--paths: ") + key + " needs [x, y] points");
+      const double x = xy.at(0).get<double>() - scene.origin.x();
+      const double y = xy.at(1).get<double>() - scene.origin.y();
+      // The surface under the point: the first hit of a ray from above the scene.
+      const Hit h = tracer.Intersect(Vec3(x, y, e.max.z() + 5.0), -Vec3::UnitZ(), 0.f, 1e6f);
+      if (!h.valid)
+        throw std::invalid_argument(std::string("--paths: ") + key + " point outside the scene");
+      run.path.points.emplace_back(x, y, e.max.z() + 5.0 - h.t);
+    }
+    if (run.path.points.size() < 2)
+      throw std::invalid_argument(std::string("--paths: ") + key + " needs at least two points");
+    run.s_end = run.path.Length();
+    (std::string(key) == "mms" ? p.mms : p.backpack).runs.push_back(run);
   }
   return p;
 }
@@ -241,20 +299,32 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
   opt.Check();
   const auto t0 = std::chrono::steady_clock::now();
   const fs::path out(opt.out_dir);
-  fs::create_directories(out);
+  if (!opt.dry_run) fs::create_directories(out);
   auto log = [&](const std::string& msg) {
     if (!opt.quiet) std::fprintf(stderr, "citymesh-simulate: %s\n", msg.c_str());
   };
 
-  const SceneConfig scfg = PresetSceneConfig(opt.preset);
-  const Scene scene = BuildScene(scfg, opt.seed);
-  const Preset preset = MakePreset(opt.preset, scene);
+  SimulateSummary sum;
+  const bool external = !opt.scene_file.empty();
+  const Scene scene = external ? SceneFromPly(opt.scene_file)
+                               : BuildScene(PresetSceneConfig(opt.preset), opt.seed);
+  const Tracer tracer(scene);
+  const Preset preset = external ? MakeExternalPreset(opt.preset, scene, tracer, opt.paths_file)
+                                 : MakePreset(opt.preset, scene);
   Survey survey = PlanSurvey(scene, preset.aerial, preset.mms, preset.backpack, opt.seed);
   for (Sensor& s : survey.sensors) s.k = Rounded(s.k);
   for (Shot& shot : survey.shots) shot.camera.k = survey.sensors[shot.sensor].k;
   log("scene: " + std::to_string(scene.faces.size()) + " triangles, " +
       std::to_string(survey.shots.size()) + " images planned");
-  const Tracer tracer(scene);
+  if (opt.dry_run) {
+    for (const Shot& shot : survey.shots) {
+      ++sum.images;
+      const Platform p = survey.sensors[shot.sensor].platform;
+      ++(p == Platform::kAerial ? sum.aerial : p == Platform::kMms ? sum.mms : sum.backpack);
+    }
+    sum.gcps = static_cast<int>(scene.gcps.size());
+    return sum;
+  }
   const std::vector<InitialEo> eo = PerturbStations(survey, tracer, opt.gnss, opt.seed);
 
   // Platform masks: the rig body rendered alone, any-sample coverage, dilated 3 px so that
@@ -289,7 +359,6 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
   }
   std::map<int, cv::Mat> thumbs;
 
-  SimulateSummary sum;
   std::vector<std::string> sha(survey.shots.size());
   struct Obs {
     int shot;
@@ -308,7 +377,8 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
     const Station& st = survey.stations[shot.station];
     const Sensor& sensor = survey.sensors[shot.sensor];
     DynamicSet set;
-    AddMovingObjects(scene, st.time_s, shot.camera.pose.center, 2.0, opt.seed, &set);
+    const double range = sensor.platform == Platform::kAerial ? 1e9 : 120.0;
+    AddMovingObjects(scene, st.time_s, shot.camera.pose.center, 2.0, range, opt.seed, &set);
     AddRigBody(st, &set);
     const Tracer::Dynamic dyn(tracer, set);
     const RenderOutput r = RenderImage(tracer, dyn, shot.camera, looks[shot.station],
@@ -364,8 +434,9 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
   // block.json and truth/cameras.json share the structure of sensors and images.
   Json block;
   block["format"] = "citymesh-block/1";
-  block["name"] = "kowloon-bay-" + opt.preset;
-  block["crs"] = "EPSG:2326";
+  block["name"] = external ? fs::path(opt.scene_file).stem().string() + "-" + opt.preset
+                           : "kowloon-bay-" + opt.preset;
+  block["crs"] = scene.crs;
   Json sensors = Json::array(), true_sensors = Json::array();
   for (size_t si = 0; si < survey.sensors.size(); ++si) {
     const Sensor& s = survey.sensors[si];
@@ -444,19 +515,20 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
   block["x-simulator"] = {{"tool", "citymesh-simulate"},
                           {"preset", opt.preset},
                           {"seed", opt.seed},
+                          {"scene", external ? opt.scene_file : "procedural"},
                           {"local_origin", Vec3Json(scene.origin, 4)},
                           {"truth", "truth/"}};
   WriteText(out / "block.json", block.dump(1) + "\n");
 
   Json cams;
   cams["format"] = "citymesh-truth-cameras/1";
-  cams["crs"] = "EPSG:2326";
+  cams["crs"] = scene.crs;
   cams["sensors"] = true_sensors;
   cams["images"] = true_images;
   WriteText(out / "truth" / "cameras.json", cams.dump(1) + "\n");
-  WriteText(out / "truth" / "gcps.json", Json({{"crs", "EPSG:2326"}, {"gcps", true_gcps}}).dump(1) + "\n");
+  WriteText(out / "truth" / "gcps.json", Json({{"crs", scene.crs}, {"gcps", true_gcps}}).dump(1) + "\n");
   WriteText(out / "truth" / "regions.json",
-            Json({{"crs", "EPSG:2326"}, {"regions", true_regions}}).dump(1) + "\n");
+            Json({{"crs", scene.crs}, {"regions", true_regions}}).dump(1) + "\n");
   Json planes = Json::array();
   for (const FacadePlane& f : scene.facades) {
     Json corners = Json::array();
@@ -467,7 +539,7 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
                       {"material", MaterialName(f.material)},
                       {"corners", corners}});
   }
-  WriteText(out / "truth" / "planes.json", Json({{"crs", "EPSG:2326"}, {"planes", planes}}).dump(1) + "\n");
+  WriteText(out / "truth" / "planes.json", Json({{"crs", scene.crs}, {"planes", planes}}).dump(1) + "\n");
   {
     const AerialPlan& a = preset.aerial;
     Json gsd;

@@ -24,6 +24,9 @@ struct SimulateOptions {
   double gcp_survey_sigma_m = 0.01;
   GnssOptions gnss;
   bool quiet = false;
+  bool dry_run = false;         // plan only: count images, write nothing
+  std::string scene_file;       // external scene (.ply) instead of the procedural city
+  std::string paths_file;       // with scene_file: MMS / backpack paths (JSON), optional
   void Check() const;  // throws std::invalid_argument naming the field
 };
 
@@ -38,6 +41,13 @@ struct Preset {
 // Plans need the scene (roads, alley); the scene config comes first.
 SceneConfig PresetSceneConfig(const std::string& name);
 Preset MakePreset(const std::string& name, const Scene& scene);
+// For an external scene: aerial strips over its bounding box with the preset's overlaps and image
+// sizes; MMS and backpack runs along the polylines of `paths_file`
+// ({"mms": [[x, y], ...], "backpack": [[x, y], ...]}, scene CRS), on the surface found by a
+// vertical ray. Without a paths file only aerial images are planned.
+class Tracer;
+Preset MakeExternalPreset(const std::string& name, const Scene& scene, const Tracer& tracer,
+                          const std::string& paths_file);
 
 struct SimulateSummary {
   int images = 0, aerial = 0, mms = 0, backpack = 0;
