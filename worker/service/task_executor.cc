@@ -254,9 +254,20 @@ TaskOutcome TaskExecutor::Run(const core::Task& task) {
       pending.log.emplace_back(line);  // stray stdout output is still worth seeing in the log
     }
   };
+  size_t dropped_log_lines = 0;
   auto on_stderr = [&](std::string_view line) {
     if (line.empty()) return;
     last_stderr_line = line;
+    // A chatty stage must not turn heartbeats into megabyte bodies: beyond the cap, lines are
+    // counted and the count is sent instead.
+    if (pending.log.size() >= options_.max_pending_log_lines) {
+      ++dropped_log_lines;
+      return;
+    }
+    if (dropped_log_lines > 0) {
+      pending.log.push_back(absl::StrCat("... ", dropped_log_lines, " log lines dropped"));
+      dropped_log_lines = 0;
+    }
     pending.log.emplace_back(line);
     LogEvent(spdlog::level::info, "stage log", {{"task", task.id}, {"line", std::string(line)}});
   };
@@ -303,6 +314,9 @@ TaskOutcome TaskExecutor::Run(const core::Task& task) {
   if (killed_for) return *killed_for;
   // The stage's last log lines (for validate: every problem found) go with one more heartbeat,
   // so the job log has them whether the stage succeeded or not.
+  if (dropped_log_lines > 0) {
+    pending.log.push_back(absl::StrCat("... ", dropped_log_lines, " log lines dropped"));
+  }
   if (!pending.log.empty()) {
     pending.message =
         exit.signaled || exit.exit_code != core::kStageOk ? "stage failed" : "uploading outputs";

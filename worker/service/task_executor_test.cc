@@ -15,6 +15,7 @@
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "worker/core/task_dir.h"
+#include "worker/service/lease_loop.h"
 
 namespace citymesh::service {
 namespace {
@@ -26,8 +27,15 @@ using ::testing::IsEmpty;
 class FakeWorkerApi : public WorkerApi {
  public:
   absl::StatusOr<std::optional<core::Task>> Lease(const LeaseRequest&) override {
-    return std::nullopt;
+    std::lock_guard lock(mutex);
+    ++leases;
+    if (lease_answers.empty()) return std::optional<core::Task>();
+    absl::StatusOr<std::optional<core::Task>> answer = lease_answers.front();
+    lease_answers.erase(lease_answers.begin());
+    return answer;
   }
+  std::vector<absl::StatusOr<std::optional<core::Task>>> lease_answers;
+  int leases = 0;
   absl::StatusOr<HeartbeatAnswer> Heartbeat(const core::Task&,
                                             const HeartbeatRequest& request) override {
     std::lock_guard lock(mutex);
@@ -255,6 +263,94 @@ TEST_F(TaskExecutorTest, RemovesOnlyStaleTaskDirectories) {
   fs::last_write_time(fresh_unlocked, fs::file_time_type::clock::now() - std::chrono::minutes(5));
   EXPECT_EQ(RemoveStaleTaskDirs(options_.scratch_dir), 2);
   EXPECT_TRUE(fs::exists(other));
+}
+
+TEST_F(TaskExecutorTest, LeaseLoopSurvivesAnUnreachableServerAndIdles) {
+  task_.options = {{"testing", {{"seconds", 0}}}};
+  api_.lease_answers = {absl::UnavailableError("connection refused"),
+                        absl::UnavailableError("connection refused"), std::optional<core::Task>(),
+                        std::optional<core::Task>(task_)};
+  TaskExecutor executor(api_, options_, &abandon_);
+  LeaseLoopOptions loop;
+  loop.idle_min = std::chrono::milliseconds(10);
+  loop.idle_max = std::chrono::milliseconds(20);
+  loop.error_max = std::chrono::milliseconds(20);
+  loop.once = true;
+  std::atomic<bool> stop{false};
+  LeaseLoopResult result = RunLeaseLoop(api_, executor, loop, stop);
+  EXPECT_EQ(result.tasks, 1);
+  EXPECT_EQ(result.completed, 1);
+  EXPECT_EQ(api_.leases, 4);
+  EXPECT_TRUE(api_.completed);
+}
+
+TEST_F(TaskExecutorTest, LeaseLoopStopsOnARefusedToken) {
+  api_.lease_answers = {absl::PermissionDeniedError("403")};
+  TaskExecutor executor(api_, options_, &abandon_);
+  std::atomic<bool> stop{false};
+  LeaseLoopResult result = RunLeaseLoop(api_, executor, {}, stop);
+  EXPECT_TRUE(result.auth_refused);
+  EXPECT_EQ(result.tasks, 0);
+}
+
+TEST_F(TaskExecutorTest, LeaseLoopEndsWhenStopped) {
+  TaskExecutor executor(api_, options_, &abandon_);
+  std::atomic<bool> stop{false};
+  std::thread stopper([&] {
+    std::this_thread::sleep_for(std::chrono::milliseconds(300));
+    stop = true;
+  });
+  const auto start = std::chrono::steady_clock::now();
+  LeaseLoopResult result = RunLeaseLoop(api_, executor, {}, stop);  // always 204
+  stopper.join();
+  EXPECT_LT(std::chrono::steady_clock::now() - start, std::chrono::seconds(2));
+  EXPECT_EQ(result.tasks, 0);
+  EXPECT_GE(api_.leases, 1);
+}
+
+TEST(NextBackoff, DoublesWithJitterWithinTheCap) {
+  using std::chrono::milliseconds;
+  milliseconds wait = NextBackoff(milliseconds(0), milliseconds(100), milliseconds(1000));
+  EXPECT_GE(wait.count(), 75);
+  EXPECT_LE(wait.count(), 125);
+  wait = NextBackoff(milliseconds(400), milliseconds(100), milliseconds(1000));
+  EXPECT_GE(wait.count(), 600);
+  EXPECT_LE(wait.count(), 1000);
+  wait = NextBackoff(milliseconds(5000), milliseconds(100), milliseconds(1000));
+  EXPECT_LE(wait.count(), 1250);
+}
+
+TEST_F(TaskExecutorTest, ChattyStageLogIsCappedPerHeartbeat) {
+  task_.stage = "validate";
+  task_.inputs.clear();
+  nlohmann::json block = {{"format", "citymesh-block/1"},
+                          {"name", "capped"},
+                          {"crs", "LOCAL"},
+                          {"sensors",
+                           {{{"id", "s"},
+                             {"platform", "aerial"},
+                             {"width", 8},
+                             {"height", 8},
+                             {"fx", 5.0},
+                             {"fy", 5.0},
+                             {"cx", 4.0},
+                             {"cy", 4.0}}}},
+                          {"images", nlohmann::json::array()}};
+  for (int i = 0; i < 6; ++i) {
+    block["images"].push_back({{"file", "images/" + std::to_string(i) + ".png"},
+                               {"sensor", "s"},
+                               {"center", {i, 0, 10}},
+                               {"center_sigma_m", {1, 1, 1}},
+                               {"world_from_cam", {{1, 0, 0}, {0, -1, 0}, {0, 0, -1}}},
+                               {"rotation_sigma_deg", 1}});
+  }
+  AddInput("dataset/block.json", block.dump());
+  options_.max_pending_log_lines = 3;
+  EXPECT_EQ(Run(), TaskOutcome::kFailed);
+  EXPECT_FALSE(api_.fail_retryable);
+  EXPECT_THAT(api_.fail_message, HasSubstr("images/0.png: missing from the dataset"));
+  ASSERT_EQ(api_.log.size(), 4u);  // 3 lines + the count of the dropped ones
+  EXPECT_THAT(api_.log.back(), HasSubstr("log lines dropped"));
 }
 
 TEST(StageFailureMessage, DescribesEachEnding) {
