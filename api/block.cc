@@ -39,12 +39,21 @@ std::string Ptr(std::string_view array, std::size_t index, std::string_view memb
 
 // JSON has no NaN, but a document built in code can hold one; valijson's numeric checks are
 // unreliable with NaN, so this runs before the schema.
-absl::Status CheckFinite(const json& j, std::string pointer) {
+// Manifests nest 5 levels deep; the bound keeps this recursion (and everyone's after it) far from
+// the stack limit whatever a client sends.
+constexpr int kMaxDepth = 64;
+
+absl::Status CheckFinite(const json& j, std::string pointer, int depth = 0) {
+  if (depth > kMaxDepth && (j.is_array() || j.is_object())) {
+    return Bad(pointer, absl::StrCat("nested deeper than ", kMaxDepth, " levels"));
+  }
   if (j.is_number_float()) {
     if (!std::isfinite(j.get<double>())) return Bad(pointer, "number is not finite (NaN or inf)");
   } else if (j.is_array()) {
     for (std::size_t i = 0; i < j.size(); ++i) {
-      if (absl::Status s = CheckFinite(j[i], absl::StrCat(pointer, "/", i)); !s.ok()) return s;
+      if (absl::Status s = CheckFinite(j[i], absl::StrCat(pointer, "/", i), depth + 1); !s.ok()) {
+        return s;
+      }
     }
   } else if (j.is_object()) {
     for (const auto& [key, value] : j.items()) {
@@ -58,7 +67,8 @@ absl::Status CheckFinite(const json& j, std::string pointer) {
         else
           escaped += c;
       }
-      if (absl::Status s = CheckFinite(value, absl::StrCat(pointer, "/", escaped)); !s.ok()) {
+      if (absl::Status s = CheckFinite(value, absl::StrCat(pointer, "/", escaped), depth + 1);
+          !s.ok()) {
         return s;
       }
     }

@@ -210,6 +210,17 @@ TEST(BlockTest, FilesListsEveryReferencedFileOnce) {
   EXPECT_EQ(FindImage(*b, "images/mms/0001.jpg"), &b->images[1]);
 }
 
+TEST(BlockTest, DeepNestingIsRejectedNotACrash) {
+  json j = CanonicalBlock();
+  json deep = json::array();
+  for (int i = 0; i < 100000; ++i) deep = json::array({std::move(deep)});
+  j["images"][0]["x-deep"] = std::move(deep);
+  absl::StatusOr<Block> b = ParseBlock(j);
+  ASSERT_FALSE(b.ok());
+  EXPECT_THAT(std::string(b.status().message()), HasSubstr("nested deeper"));
+  EXPECT_THAT(FieldOf(b.status()), StartsWith("/images/0/x-deep/0/0/"));
+}
+
 TEST(BlockTest, MalformedTextNamesNoField) {
   absl::StatusOr<Block> b = ParseBlockText("{\"format\": ");
   ASSERT_FALSE(b.ok());

@@ -148,9 +148,24 @@ absl::Status ValidateAgainstSchema(std::string_view schema, const nlohmann::json
   return WithField(absl::InvalidArgumentError(message), pointer);
 }
 
+namespace {
+struct TooDeep {};
+}  // namespace
+
 absl::StatusOr<nlohmann::json> ParseJsonText(std::string_view text) {
+  // nlohmann parses any depth, but recursive consumers (dump, validators, checks) would overflow
+  // the stack on "[[[[..." bodies; no citymesh document nests anywhere near this deep.
+  constexpr int kMaxDepth = 64;
+  auto limit_depth = [](int depth, nlohmann::json::parse_event_t, nlohmann::json&) {
+    if (depth > kMaxDepth) throw TooDeep{};
+    return true;
+  };
   try {
-    return nlohmann::json::parse(text);
+    return nlohmann::json::parse(text, limit_depth);
+  } catch (const TooDeep&) {
+    return WithField(absl::InvalidArgumentError(
+                         absl::StrCat("malformed JSON: nested deeper than ", kMaxDepth, " levels")),
+                     "");
   } catch (const nlohmann::json::exception& e) {
     // nlohmann's what() reads "[json.exception.parse_error.101] parse error at line 1, ...".
     std::string what = e.what();

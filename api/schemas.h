@@ -24,7 +24,8 @@ std::string_view SchemaText(std::string_view schema);
 // Thread-safe; each schema is parsed once.
 absl::Status ValidateAgainstSchema(std::string_view schema, const nlohmann::json& json);
 
-// Parses JSON text; malformed text → InvalidArgument "(offset N): ..." with field "".
+// Parses JSON text; malformed text, or nesting deeper than 64 levels (which would let recursive
+// code overflow the stack), → InvalidArgument "malformed JSON: ..." with field "".
 absl::StatusOr<nlohmann::json> ParseJsonText(std::string_view text);
 
 }  // namespace citymesh::api

@@ -113,6 +113,11 @@ TEST(SchemasTest, ParseJsonText) {
   ASSERT_FALSE(bad.ok());
   EXPECT_THAT(std::string(bad.status().message()), HasSubstr("malformed JSON"));
   EXPECT_FALSE(ParseJsonText("").ok());
+  std::string deep = std::string(1'000'000, '[') + std::string(1'000'000, ']');
+  absl::StatusOr<json> too_deep = ParseJsonText(deep);
+  ASSERT_FALSE(too_deep.ok());
+  EXPECT_THAT(std::string(too_deep.status().message()), HasSubstr("nested deeper"));
+  EXPECT_TRUE(ParseJsonText(std::string(60, '[') + std::string(60, ']')).ok());
 }
 
 // The same files are checked with ajv --spec=draft7 (ctest api/schemas_ajv_instances), so the
