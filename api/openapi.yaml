@@ -234,6 +234,31 @@ paths:
           $ref: '#/components/responses/Unprocessable'
         '4XX':
           $ref: '#/components/responses/ClientError'
+    get:
+      tags: [datasets]
+      operationId: getDatasetFileState
+      summary: Upload state of one file as JSON
+      responses:
+        '200':
+          description: The file's upload state (same headers as HEAD).
+          headers:
+            Upload-Offset:
+              description: Bytes stored so far.
+              schema:
+                type: integer
+                minimum: 0
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/FileState'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '4XX':
+          $ref: '#/components/responses/ClientError'
     head:
       tags: [datasets]
       operationId: headDatasetFile
@@ -295,11 +320,14 @@ paths:
               format: binary
       responses:
         '200':
-          description: Files stored; the dataset with the new upload state.
+          description: |
+            Files stored; the dataset with the new upload state, the paths stored and the regular
+            files of the archive that the manifest does not expect. Entries may sit under one
+            top-level folder (`myblock/images/...`).
           content:
             application/json:
               schema:
-                $ref: '#/components/schemas/Dataset'
+                $ref: '#/components/schemas/ArchiveResult'
         '400':
           $ref: '#/components/responses/BadRequest'
         '401':
@@ -473,7 +501,9 @@ paths:
       tags: [jobs]
       operationId: dismissJob
       summary: Cancel (dismiss) a job
-      description: A running job becomes `dismissed`; its workers are told on their next heartbeat.
+      description: |
+        A running job becomes `dismissed`; its workers are told on their next heartbeat. A job
+        that already ended answers 200 with its status unchanged.
       responses:
         '200':
           description: The job status after dismissal.
@@ -524,12 +554,15 @@ paths:
       tags: [jobs]
       operationId: restartJob
       summary: Re-run a stage and everything after it
-      description: Artifacts of the stages before `from` are reused.
+      description: |
+        Artifacts of the stages before `from` are reused; the job keeps its jobID and becomes
+        `accepted`. 409 while the job is accepted/running or when an earlier stage did not
+        succeed; 400 for a stage that is not in the job.
       parameters:
         - name: from
           in: query
-          required: true
-          description: Name of the first stage to re-run (api/pipeline.h).
+          required: false
+          description: Name of the first stage to re-run (api/pipeline.h); default the first stage.
           schema:
             type: string
             pattern: '^[a-z][a-z0-9_]*$'
@@ -628,6 +661,18 @@ paths:
           description: '`bytes=START-END`, one range.'
           schema:
             type: string
+        - name: If-None-Match
+          in: header
+          required: false
+          description: An ETag seen before; the same artifact answers 304.
+          schema:
+            type: string
+        - name: access_token
+          in: query
+          required: false
+          description: The bearer token, for clients that cannot send headers (viewers, EventSource).
+          schema:
+            type: string
       responses:
         '200':
           description: The artifact; media type by extension.
@@ -654,6 +699,11 @@ paths:
               schema:
                 type: string
                 format: binary
+        '304':
+          description: Not modified (If-None-Match matched the ETag).
+          headers:
+            ETag:
+              $ref: '#/components/headers/ETag'
         '206':
           description: The requested range.
           headers:
@@ -682,6 +732,27 @@ paths:
         '4XX':
           $ref: '#/components/responses/ClientError'
   /health:
+    options:
+      tags: [operations]
+      operationId: corsPreflight
+      summary: CORS preflight (any path answers OPTIONS the same way)
+      security: []
+      responses:
+        '204':
+          description: Allowed methods and headers for cross-origin portals.
+          headers:
+            Access-Control-Allow-Origin:
+              $ref: '#/components/headers/AccessControlAllowOrigin'
+            Access-Control-Allow-Methods:
+              description: Methods allowed cross-origin.
+              schema:
+                type: string
+            Access-Control-Allow-Headers:
+              description: Request headers allowed cross-origin.
+              schema:
+                type: string
+        '4XX':
+          $ref: '#/components/responses/ClientError'
     get:
       tags: [operations]
       operationId: getHealth
@@ -873,6 +944,10 @@ paths:
       tags: [worker]
       operationId: completeTask
       summary: Finish the task successfully
+      description: |
+        Every listed output must have been uploaded under this lease with that sha256 and size
+        (otherwise 422 naming `/outputs/i`). A repeated complete for the same lease (the first
+        answer was lost) answers 200 again.
       security:
         - workerToken: []
       requestBody:
@@ -1186,6 +1261,21 @@ components:
           items:
             $ref: '#/components/schemas/Link'
 
+    ArchiveResult:
+      allOf:
+        - $ref: '#/components/schemas/Dataset'
+        - type: object
+          required: [stored, ignored_entries]
+          properties:
+            stored:
+              type: array
+              items:
+                type: string
+            ignored_entries:
+              type: array
+              items:
+                type: string
+
     DatasetList:
       type: object
       required: [items, total, limit, offset, links]
@@ -1215,6 +1305,11 @@ components:
       properties:
         items:
           type: array
+          items:
+            $ref: '#/components/schemas/JobStatus'
+        jobs:
+          type: array
+          description: The same items under the OGC API - Processes name.
           items:
             $ref: '#/components/schemas/JobStatus'
         total:
