@@ -47,6 +47,11 @@ void Log(spdlog::level::level_enum level, const std::string& message,
   spdlog::log(level, "{}", text);
 }
 
+void LogInternalError(const absl::Status& status) {
+  Log(spdlog::level::err, "internal error answered 5xx",
+      {{"error", std::string(status.message())}, {"code", absl::StatusCodeToString(status.code())}});
+}
+
 fs::path SelfDirectory() {
   std::error_code ec;
   fs::path self = fs::read_symlink("/proc/self/exe", ec);
@@ -119,6 +124,7 @@ int Serve(const std::string& data_dir, const std::string& listen, int local_work
   pthread_sigmask(SIG_BLOCK, &signals, &original_mask);
   signal(SIGPIPE, SIG_IGN);
 
+  SetInternalErrorHook(&LogInternalError);
   auto app = App::Open(data_dir, config);
   if (!app.ok()) {
     Log(spdlog::level::err, "cannot open the data directory",

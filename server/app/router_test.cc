@@ -121,7 +121,9 @@ TEST(Router, BadInputTableAnswersProblemsAndKeepsData) {
   for (const auto& c : cases) {
     auto r = h.Call(c.method, c.target, c.body);
     ExpectProblem(r, c.status, c.what);
-    if (!c.field.empty()) EXPECT_EQ(r.json()["field"], c.field) << c.what << ": " << r.body;
+    if (!c.field.empty()) {
+      EXPECT_EQ(r.json()["field"], c.field) << c.what << ": " << r.body;
+    }
   }
   EXPECT_GE(cases.size(), 25u);
   // Earlier data are intact and the app keeps serving.
@@ -228,6 +230,58 @@ TEST(Router, EventsStreamStatusAndLog) {
   auto log = h.Call("GET", "/jobs/" + job + "/log");
   EXPECT_EQ(log.content_type, "text/plain; charset=utf-8");
   EXPECT_NE(log.body.find("validate#0: matching 3 of 6"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace citymesh::server
+
+namespace citymesh::server {
+namespace {
+
+// Random mutations of valid requests: every answer is a well-formed status, every error is
+// problem+json, and the data stored before stays readable.
+TEST(Router, RandomRequestsNeverBreakTheApp) {
+  Harness h;
+  std::string kept = h.ReadyDataset();  // never a target: must come through untouched
+  std::string dataset = h.CreateDataset();
+  std::string job = h.Submit({{"stages", {"validate"}}});
+  std::vector<std::string> targets = {
+      "/v1/datasets", "/v1/datasets/" + dataset, "/v1/datasets/" + dataset + "/files/images/b.jpg",
+      "/v1/datasets/" + dataset + "/archive", "/v1/datasets/" + dataset + "/commit",
+      "/processes/reconstruct/execution", "/jobs/" + job, "/jobs/" + job + "/restart?from=",
+      "/jobs?limit=", "/v1/worker/lease", "/v1/worker/tasks/x/heartbeat",
+      "/jobs/" + job + "/artifacts/", "/v1/worker/tasks/x/outputs/a"};
+  std::vector<std::string> methods = {"GET", "POST", "PUT", "DELETE", "HEAD", "PATCH"};
+  std::vector<std::string> bodies = {"", "{}", "[]", "null", "{\"dataset\": 5}",
+                                     Harness::Block().dump(), "{\"worker\": [1]}",
+                                     "{\"lease_id\": {}}", std::string(3000, '{')};
+  std::vector<std::string> noise = {"%", "%00", "/..", "//", "\\", "?", "&offset=-5", "%2e%2e/",
+                                    "\xff\xfe", "x"};
+  uint32_t seed = 12345;
+  auto next = [&] {
+    seed = seed * 1664525u + 1013904223u;
+    return seed >> 8;
+  };
+  for (int i = 0; i < 3000; ++i) {
+    std::string target = targets[next() % targets.size()];
+    if (next() % 2) target += noise[next() % noise.size()];
+    std::string body = bodies[next() % bodies.size()];
+    if (next() % 4 == 0 && !body.empty()) body[next() % body.size()] = static_cast<char>(next());
+    std::map<std::string, std::string> headers;
+    if (next() % 5 == 0) headers["content-range"] = "bytes " + std::to_string(next() % 100) + "-3/9";
+    const std::string* token = next() % 7 == 0 ? &h.worker() : &h.user();
+    auto r = h.Call(methods[next() % methods.size()], target, body, headers, token);
+    ASSERT_GE(r.status, 200) << target;
+    ASSERT_LT(r.status, 500) << target << " " << r.body;
+    if (r.status >= 400) {
+      ASSERT_EQ(r.content_type, "application/problem+json") << target;
+    }
+  }
+  auto intact = h.Call("GET", "/v1/datasets/" + kept);
+  ASSERT_EQ(intact.status, 200);
+  EXPECT_EQ(intact.json()["status"], "ready");
+  EXPECT_EQ(*ReadFileToString(h.dir() / "datasets" / kept / "files" / "images" / "a.jpg"),
+            Harness::ImageA());
 }
 
 }  // namespace

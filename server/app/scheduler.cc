@@ -615,11 +615,11 @@ absl::StatusOr<std::optional<nlohmann::json>> Scheduler::Lease(const nlohmann::j
   if (!request.is_object()) {
     return HttpError(400, "invalid-lease-request", "the body must be a JSON object", "");
   }
-  std::string worker = request.value("worker", std::string("unknown"));
   if (!request.contains("worker") || !request["worker"].is_string()) {
     return HttpError(400, "invalid-lease-request", "\"worker\" (host:pid) is required",
                      "/worker");
   }
+  std::string worker = request["worker"].get<std::string>();
   std::optional<std::set<std::string>> stage_filter;
   if (request.contains("stages")) {
     if (!request["stages"].is_array()) {

@@ -68,8 +68,17 @@ std::optional<std::string> ProblemFieldOf(const absl::Status& status) {
   return api::FromStatus(status).field;
 }
 
+namespace {
+void (*internal_error_hook)(const absl::Status&) = nullptr;
+}  // namespace
+
+void SetInternalErrorHook(void (*hook)(const absl::Status& status)) {
+  internal_error_hook = hook;
+}
+
 Response ProblemResponse(const absl::Status& status, const nlohmann::json& extra) {
   api::Problem problem = api::FromStatus(status);
+  if (problem.status >= 500 && internal_error_hook != nullptr) internal_error_hook(status);
   if (extra.is_object()) {
     for (const auto& [key, value] : extra.items()) problem.extra[key] = value;
   }

@@ -114,6 +114,10 @@ std::optional<std::string> ProblemFieldOf(const absl::Status& status);
 Response ProblemResponse(const absl::Status& status,
                          const nlohmann::json& extra = nlohmann::json::object());
 
+// Called with every status that ProblemResponse turns into a 5xx answer (whose detail the client
+// does not see), so the process can log the cause. Not thread-safe to change while serving.
+void SetInternalErrorHook(void (*hook)(const absl::Status& status));
+
 // Percent-decodes `text`; returns nullopt on a malformed escape.
 std::optional<std::string> PercentDecode(std::string_view text);
 // Splits a target into its path and decoded query parameters.
