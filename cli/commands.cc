@@ -566,10 +566,18 @@ int RunBlock(const RunOptions& options) {
   Connection connection;
   connection.token = std::string(absl::StripAsciiWhitespace(token_lines.back()));
 
-  absl::StatusOr<pid_t> server =
-      StartWithLog({server_binary.string(), "--data", data_dir.string(), "--listen", "127.0.0.1:0",
-                    "--local-workers", std::to_string(options.workers)},
-                   log_path);
+  // A kept data directory may hold the server.json of an earlier server: only a fresh one counts.
+  const fs::path server_json = data_dir / "server.json";
+  fs::remove(server_json, error);
+  std::vector<std::string> server_argv = {server_binary.string(),
+                                          "--data",
+                                          data_dir.string(),
+                                          "--listen",
+                                          "127.0.0.1:0",
+                                          "--local-workers",
+                                          std::to_string(options.workers)};
+  if (options.enable_test_stages) server_argv.push_back("--enable-test-stages");
+  absl::StatusOr<pid_t> server = StartWithLog(server_argv, log_path);
   if (!server.ok()) return ReportError(server.status());
   struct StopServer {
     pid_t pid;
@@ -586,7 +594,6 @@ int RunBlock(const RunOptions& options) {
   ::sigaction(SIGTERM, &action, nullptr);
 
   // server.json appears once the server listens; it names the port it got.
-  const fs::path server_json = data_dir / "server.json";
   const auto deadline =
       std::chrono::steady_clock::now() +
       std::chrono::milliseconds(static_cast<int64_t>(options.server_start_timeout_s * 1000));
@@ -664,6 +671,9 @@ int CitymeshMain(int argc, char** argv) {
   submit_cmd->add_flag("--watch", watch_after, "watch the job afterwards");
   submit_cmd->add_option("--parallel", submit.parallel, "parallel uploads")
       ->check(CLI::Range(1, 64));
+  uint64_t chunk_mib = 8;
+  submit_cmd->add_option("--chunk-mib", chunk_mib, "upload chunk size in MiB")
+      ->check(CLI::Range(1, 1024));
   submit_cmd->add_option("--platforms", platforms, "comma list of aerial,mms,backpack");
   submit_cmd->add_option("--stages", stages, "comma list of stages to run (default: all)");
   submit_cmd->add_option(
@@ -696,6 +706,8 @@ int CitymeshMain(int argc, char** argv) {
   run_cmd->add_option("--options", options_json, "more job options as a JSON object");
   run_cmd->add_option("--keep-data", keep_data, "use and keep this server data folder");
   run_cmd->add_option("--parallel", run.parallel, "parallel uploads")->check(CLI::Range(1, 64));
+  run_cmd->add_flag("--enable-test-stages", run.enable_test_stages,
+                    "start the embedded server with testing stages (tests only)");
 
   try {
     app.parse(argc, argv);
@@ -745,6 +757,7 @@ int CitymeshMain(int argc, char** argv) {
     submit.platforms = platform_list;
     submit.stages = stage_list;
     submit.extra_options = extra_options;
+    submit.chunk_bytes = chunk_mib << 20;
     absl::StatusOr<std::string> job = SubmitBlock(connection, submit);
     if (!job.ok()) return ReportError(job.status());
     std::printf("%s\n", job->c_str());

@@ -57,6 +57,7 @@ struct RunOptions {
   nlohmann::json extra_options = nlohmann::json::object();
   std::optional<std::filesystem::path> keep_data;  // use and keep this data directory
   int parallel = 4;
+  bool enable_test_stages = false;  // passed to the embedded server (tests only)
   double server_start_timeout_s = 60;
 };
 
