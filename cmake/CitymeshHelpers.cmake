@@ -64,6 +64,7 @@ function(citymesh_embed_files target)
             -DBASE_DIR=${ARG_BASE_DIR} "-DFILES=${abs_files}"
             -P ${PROJECT_SOURCE_DIR}/cmake/EmbedFiles.cmake
     DEPENDS ${abs_files} ${PROJECT_SOURCE_DIR}/cmake/EmbedFiles.cmake
-    COMMENT "Embedding ${target} files")
+    COMMENT "Embedding ${target} files"
+    VERBATIM)  # keeps the ;-separated file list one argument
   target_sources(${target} PRIVATE ${out})
 endfunction()
