@@ -1018,7 +1018,7 @@ void Scheduler::AttemptFailed(Conn& c, const std::string& task, const std::strin
         std::min<int64_t>(int64_t{1} << std::min<int64_t>(row.attempt, 20), options_.backoff_cap_seconds);
     c.Prepare(
          "UPDATE tasks SET status = 'queued', lease_id = NULL, lease_expires_ms = NULL, worker = "
-         "NULL, not_before_ms = ?, message = ? WHERE id = ?")
+         "NULL, not_before_ms = ?, message = ?, progress = 0 WHERE id = ?")
         .BindAll(now + backoff_s * 1000, message, task)
         .Run();
     AddEvent(c, row.job, "state",
