@@ -1,7 +1,9 @@
 // Command line: clear errors for bad arguments; the render subcommand images a given mesh.
 #include <gtest/gtest.h>
 
+#include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <sstream>
 
 #include "tests/sim/sim_test_util.h"
 
@@ -75,6 +77,31 @@ TEST(Cli, RendersAGivenMeshFromGivenCameras) {
                                   &rc);
   ASSERT_EQ(rc, 0) << out;
   const cv::Mat img = cv::imread((dir / "out" / "images" / "view.jpg").string());
+  // The same cube as OBJ renders the same way.
+  {
+    std::ifstream ply(dir / "cube.ply");
+    std::ofstream obj(dir / "cube.obj");
+    std::string line;
+    while (std::getline(ply, line) && line != "end_header") {
+    }
+    for (int i = 0; i < 12 && std::getline(ply, line); ++i) obj << "v " << line << "\n";
+    while (std::getline(ply, line)) {
+      std::istringstream ls(line);
+      int n, k;
+      ls >> n;
+      obj << "f";
+      while (ls >> k) obj << " " << k + 1;
+      obj << "\n";
+    }
+  }
+  const std::string out_obj = Capture("render --mesh " + (dir / "cube.obj").string() +
+                                          " --cameras " + (dir / "cameras.json").string() +
+                                          " --out " + (dir / "out_obj").string(),
+                                      &rc);
+  ASSERT_EQ(rc, 0) << out_obj;
+  const cv::Mat img_obj = cv::imread((dir / "out_obj" / "images" / "view.jpg").string());
+  ASSERT_FALSE(img_obj.empty());
+  EXPECT_LT(cv::norm(img, img_obj, cv::NORM_INF), 1.0);
   ASSERT_FALSE(img.empty());
   EXPECT_EQ(img.cols, 64);
   EXPECT_EQ(img.rows, 48);

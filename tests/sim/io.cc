@@ -2,6 +2,7 @@
 
 #include <openssl/evp.h>
 
+#include <cctype>
 #include <cmath>
 #include <cstring>
 #include <fstream>
@@ -212,6 +213,51 @@ PlyMesh ReadPly(const std::filesystem::path& path) {
     for (uint32_t i : tri)
       if (i >= mesh.vertices.size()) throw std::runtime_error(path.string() + ": face index out of range");
   return mesh;
+}
+
+PlyMesh ReadObj(const std::filesystem::path& path) {
+  std::ifstream f(path);
+  if (!f) throw std::runtime_error("cannot open " + path.string());
+  PlyMesh mesh;
+  std::string line;
+  int line_no = 0;
+  while (std::getline(f, line)) {
+    ++line_no;
+    std::istringstream ls(line);
+    std::string kw;
+    ls >> kw;
+    if (kw == "v") {
+      Vec3 v;
+      if (!(ls >> v.x() >> v.y() >> v.z()))
+        throw std::runtime_error(path.string() + ":" + std::to_string(line_no) + ": bad vertex");
+      mesh.vertices.push_back(v);
+    } else if (kw == "f") {
+      std::vector<uint32_t> idx;
+      std::string tok;
+      while (ls >> tok) {
+        const long i = std::stol(tok.substr(0, tok.find('/')));
+        const long n = static_cast<long>(mesh.vertices.size());
+        const long k = i < 0 ? n + i : i - 1;
+        if (k < 0 || k >= n)
+          throw std::runtime_error(path.string() + ":" + std::to_string(line_no) +
+                                   ": face index out of range");
+        idx.push_back(static_cast<uint32_t>(k));
+      }
+      for (size_t k = 1; k + 1 < idx.size(); ++k) {
+        mesh.faces.push_back({idx[0], idx[k], idx[k + 1]});
+        mesh.face_material.push_back(-1);
+      }
+    }
+  }
+  return mesh;
+}
+
+PlyMesh ReadMesh(const std::filesystem::path& path) {
+  std::string ext = path.extension().string();
+  for (char& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  if (ext == ".ply") return ReadPly(path);
+  if (ext == ".obj") return ReadObj(path);
+  throw std::invalid_argument(path.string() + ": unsupported mesh format (use .ply or .obj)");
 }
 
 }  // namespace citymesh::sim

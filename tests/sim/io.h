@@ -35,5 +35,10 @@ struct PlyMesh {
   std::vector<int> face_material;  // -1 when absent
 };
 PlyMesh ReadPly(const std::filesystem::path& path);
+// Wavefront OBJ: `v` and `f` records (polygons fan-triangulated, v/vt/vn and negative indices
+// accepted); materials and textures are ignored (faces get procedural materials).
+PlyMesh ReadObj(const std::filesystem::path& path);
+// By extension: .ply or .obj.
+PlyMesh ReadMesh(const std::filesystem::path& path);
 
 }  // namespace citymesh::sim

@@ -18,7 +18,7 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"tiny", "small", "city"}));
   app.add_option("--seed", so.seed, "random seed; the same seed gives byte-identical output");
   app.add_option("--out", so.out_dir, "output block folder");
-  app.add_option("--scene", so.scene_file, "external scene mesh (.ply) instead of the city")
+  app.add_option("--scene", so.scene_file, "external scene mesh (.ply or .obj) instead of the city")
       ->check(CLI::ExistingFile);
   app.add_option("--paths", so.paths_file,
                  "with --scene: JSON {\"mms\": [[x,y],...], \"backpack\": [[x,y],...]}")
@@ -44,7 +44,7 @@ int main(int argc, char** argv) {
 
   RenderMeshOptions ro;
   CLI::App* render = app.add_subcommand("render", "render a mesh from given cameras");
-  render->add_option("--mesh", ro.mesh_file, "mesh (.ply)")->required()->check(CLI::ExistingFile);
+  render->add_option("--mesh", ro.mesh_file, "mesh (.ply or .obj)")->required()->check(CLI::ExistingFile);
   render->add_option("--cameras", ro.cameras_file, "cameras.json or block.json")
       ->required()
       ->check(CLI::ExistingFile);

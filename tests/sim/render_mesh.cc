@@ -36,11 +36,8 @@ double ParseIsoTime(const std::string& t) {
 
 }  // namespace
 
-Scene SceneFromPly(const std::string& file) {
-  const std::string ext = fs::path(file).extension().string();
-  if (ext != ".ply" && ext != ".PLY")
-    throw std::invalid_argument("only .ply meshes are supported, got '" + file + "'");
-  const PlyMesh mesh = ReadPly(file);
+Scene SceneFromMesh(const std::string& file) {
+  const PlyMesh mesh = ReadMesh(file);
   if (mesh.faces.empty()) throw std::invalid_argument(file + ": mesh has no faces");
   // Work in a local frame around the mesh so floats keep millimetres (DESIGN.md §4).
   Vec3 lo = mesh.vertices.front(), hi = lo;
@@ -81,7 +78,7 @@ int RenderMesh(const RenderMeshOptions& opt) {
   const nlohmann::json cams = nlohmann::json::parse(cf);
   if (!cams.contains("sensors") || !cams.contains("images"))
     throw std::invalid_argument(opt.cameras_file + ": needs 'sensors' and 'images'");
-  const Scene scene = SceneFromPly(opt.mesh_file);
+  const Scene scene = SceneFromMesh(opt.mesh_file);
   const Vec3 origin = scene.origin;
   const Tracer tracer(scene);
   DynamicSet empty;

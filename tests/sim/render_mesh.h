@@ -10,7 +10,7 @@
 namespace citymesh::sim {
 
 struct RenderMeshOptions {
-  std::string mesh_file;     // .ply (ascii or binary; float or double vertices)
+  std::string mesh_file;     // .ply (ascii or binary; float or double vertices) or .obj
   std::string cameras_file;  // truth/cameras.json or block.json (sensors + images)
   std::string out_dir;       // images are written under it with their "file" paths
   int samples_per_pixel = 4;
@@ -21,9 +21,9 @@ struct RenderMeshOptions {
 // Returns the number of images written; throws std::exception with a readable message.
 int RenderMesh(const RenderMeshOptions& options);
 
-// A PLY mesh as a simulator scene: shifted to a local frame around its centre, per-face
+// A PLY or OBJ mesh as a simulator scene: shifted to a local frame around its centre, per-face
 // `material` kept when it names a simulator material, procedural plaster otherwise. Meshes whose
 // coordinates exceed 100 km are taken to be in EPSG:2326, smaller ones in a LOCAL frame.
-Scene SceneFromPly(const std::string& file);
+Scene SceneFromMesh(const std::string& file);
 
 }  // namespace citymesh::sim

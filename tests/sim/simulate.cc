@@ -306,7 +306,7 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
 
   SimulateSummary sum;
   const bool external = !opt.scene_file.empty();
-  const Scene scene = external ? SceneFromPly(opt.scene_file)
+  const Scene scene = external ? SceneFromMesh(opt.scene_file)
                                : BuildScene(PresetSceneConfig(opt.preset), opt.seed);
   const Tracer tracer(scene);
   const Preset preset = external ? MakeExternalPreset(opt.preset, scene, tracer, opt.paths_file)
