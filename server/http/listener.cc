@@ -441,16 +441,23 @@ class Session : public std::enable_shared_from_this<Session> {
 
 }  // namespace
 
+// One io_context per I/O thread (each connection lives on one of them, round robin): no lock
+// shared between the threads on the hot path of a poll.
 struct HttpServer::Impl {
   Impl(HttpApplication& app, HttpServerOptions options)
-      : io(options.io_threads),
-        blocking(static_cast<size_t>(options.blocking_threads)),
-        shared{app, options, blocking},
-        acceptor(net::make_strand(io)) {}
+      : blocking(static_cast<size_t>(options.blocking_threads)),
+        shared{app, options, blocking} {
+    for (int i = 0; i < std::max(1, options.io_threads); ++i) {
+      contexts.push_back(std::make_unique<net::io_context>(1));
+      guards.emplace_back(net::make_work_guard(*contexts.back()));
+    }
+    acceptor.emplace(*contexts.front());
+  }
 
   void Accept() {
-    acceptor.async_accept(net::make_strand(io), [this](beast::error_code ec, tcp::socket socket) {
-      if (ec == net::error::operation_aborted || !acceptor.is_open()) return;
+    net::io_context& target = *contexts[next_context++ % contexts.size()];
+    acceptor->async_accept(target, [this](beast::error_code ec, tcp::socket socket) {
+      if (ec == net::error::operation_aborted || !acceptor->is_open()) return;
       if (!ec) {
         socket.set_option(tcp::no_delay(true), ec);
         std::make_shared<Session>(std::move(socket), shared)->Start();
@@ -459,10 +466,12 @@ struct HttpServer::Impl {
     });
   }
 
-  net::io_context io;
+  std::vector<std::unique_ptr<net::io_context>> contexts;
+  std::vector<net::executor_work_guard<net::io_context::executor_type>> guards;
   net::thread_pool blocking;
   Shared shared;
-  tcp::acceptor acceptor;
+  std::optional<tcp::acceptor> acceptor;
+  size_t next_context = 0;
   std::vector<std::thread> threads;
   bool stopped = false;
 };
@@ -477,7 +486,7 @@ absl::StatusOr<uint16_t> HttpServer::Listen(const std::string& address, uint16_t
   auto ip = net::ip::make_address(address, ec);
   if (ec) return absl::InvalidArgumentError(Cat("--listen: bad address '", address, "'"));
   tcp::endpoint endpoint(ip, port);
-  auto& acceptor = impl_->acceptor;
+  auto& acceptor = *impl_->acceptor;
   acceptor.open(endpoint.protocol(), ec);
   if (!ec) acceptor.set_option(net::socket_base::reuse_address(true), ec);
   if (!ec) acceptor.bind(endpoint, ec);
@@ -491,21 +500,21 @@ absl::StatusOr<uint16_t> HttpServer::Listen(const std::string& address, uint16_t
 
 void HttpServer::Start() {
   impl_->Accept();
-  for (int i = 0; i < impl_->shared.options.io_threads; ++i) {
-    impl_->threads.emplace_back([this] { impl_->io.run(); });
+  for (auto& context : impl_->contexts) {
+    impl_->threads.emplace_back([&context] { context->run(); });
   }
 }
 
 void HttpServer::Stop() {
   if (impl_->stopped) return;
   impl_->stopped = true;
-  net::post(impl_->acceptor.get_executor(), [this] {
+  net::post(impl_->acceptor->get_executor(), [this] {
     beast::error_code ec;
-    impl_->acceptor.close(ec);
+    impl_->acceptor->close(ec);
   });
   // Running handlers (an upload's final fsync and commit) finish before the sockets go.
   impl_->blocking.wait();
-  impl_->io.stop();
+  for (auto& context : impl_->contexts) context->stop();
   for (auto& thread : impl_->threads) thread.join();
   impl_->threads.clear();
 }
