@@ -11,11 +11,15 @@ namespace {
 using testing::Harness;
 
 struct Entry {
+  Entry(std::string name, std::string data, mode_t type = AE_IFREG, std::string link = "",
+        bool hardlink = false)
+      : name(std::move(name)), data(std::move(data)), type(type), link(std::move(link)),
+        hardlink(hardlink) {}
   std::string name;
   std::string data;
-  mode_t type = AE_IFREG;
+  mode_t type;
   std::string link;  // symlink target or hard link
-  bool hardlink = false;
+  bool hardlink;
 };
 
 enum class Format { kTar, kTarGz, kZip };
