@@ -3,6 +3,7 @@
 #include <ctime>
 
 #include "absl/strings/numbers.h"
+#include "api/schemas.h"
 #include "server/http/message.h"
 #include "server/store/blob.h"
 #include "server/store/strings.h"
@@ -61,12 +62,14 @@ nlohmann::json PagedList(nlohmann::json items, int64_t total, const Paging& pagi
 }
 
 absl::StatusOr<nlohmann::json> ParseJsonBody(const std::string& body) {
-  try {
-    return nlohmann::json::parse(body);
-  } catch (const nlohmann::json::parse_error& e) {
+  // api::ParseJsonText also bounds the nesting depth, so "[[[[..." cannot overflow the stack of
+  // the recursive code (validators, dump) that reads the document afterwards.
+  auto parsed = api::ParseJsonText(body);
+  if (!parsed.ok()) {
     return HttpError(400, "malformed-json",
-                     Cat("the request body is not valid JSON (at byte ", e.byte, ")"), "");
+                     Cat("the request body is not valid JSON: ", parsed.status().message()), "");
   }
+  return std::move(*parsed);
 }
 
 std::string EncodePath(const std::string& path) {

@@ -83,6 +83,8 @@ TEST(Router, BadInputTableAnswersProblemsAndKeepsData) {
       {"malformed JSON", "POST", "/v1/datasets", "{\"format\": ", 400, ""},
       {"not an object", "POST", "/v1/datasets", "[1, 2]", 400, ""},
       {"empty body", "POST", "/v1/datasets", "", 400, ""},
+      {"deeply nested JSON", "POST", "/processes/reconstruct/execution",
+       std::string(20000, '[') + std::string(20000, ']'), 400, ""},
       {"wrong format", "POST", "/v1/datasets", with("/format", "nope/2"), 400, "/format"},
       {"unknown sensor", "POST", "/v1/datasets", with("/images/1/sensor", "mms-9"), 400,
        "/images/1/sensor"},
