@@ -131,14 +131,17 @@ TEST_F(TinyBlock, GcpObservationsReprojectThroughTrueCamerasWithinTheirNoise) {
       double min_sep = 1e9;
       for (int k = 0; k < 4; ++k) {
         p[k] = cam.camera.Project(x + Vec3(su[k] * q, sv[k] * q, 0));
-        if (!p[k] || !cam.camera.InImage(*p[k])) min_sep = 0;
-        else min_sep = std::min(min_sep, (*p[k] - *uv).norm());
+        if (!p[k] || !cam.camera.InImage(*p[k]))
+          min_sep = 0;
+        else
+          min_sep = std::min(min_sep, (*p[k] - *uv).norm());
       }
       if (min_sep >= 2.5) {
-        const cv::Mat img = cv::imread((*dir_ / o.at("image").get<std::string>()).string(),
-                                       cv::IMREAD_GRAYSCALE);
+        const cv::Mat img =
+            cv::imread((*dir_ / o.at("image").get<std::string>()).string(), cv::IMREAD_GRAYSCALE);
         auto at = [&](const Vec2& a) {
-          return static_cast<double>(img.at<uint8_t>(static_cast<int>(a.y()), static_cast<int>(a.x())));
+          return static_cast<double>(
+              img.at<uint8_t>(static_cast<int>(a.y()), static_cast<int>(a.x())));
         };
         const double saddle = at(*p[0]) + at(*p[1]) - at(*p[2]) - at(*p[3]);
         ++pattern_tested;
@@ -185,7 +188,8 @@ TEST_F(TinyBlock, ReferenceLidarLooksTheSameInImagesThatSeeIt) {
   // Consecutive images of one sensor; the point must be visible, unmasked and not covered by a
   // moving object in both, at similar scale; only textured patches count.
   std::map<std::string, std::vector<int>> by_sensor;
-  for (size_t i = 0; i < truth_->size(); ++i) by_sensor[(*truth_)[i].sensor].push_back(static_cast<int>(i));
+  for (size_t i = 0; i < truth_->size(); ++i)
+    by_sensor[(*truth_)[i].sensor].push_back(static_cast<int>(i));
   std::map<int, cv::Mat> gray, moving;
   std::map<std::string, cv::Mat> masks;
   auto image = [&](int i) -> const cv::Mat& {
@@ -257,7 +261,8 @@ TEST_F(TinyBlock, ReferenceLidarLooksTheSameInImagesThatSeeIt) {
 
 TEST_F(TinyBlock, PlatformMasksCoverTheRigPixels) {
   const Preset preset = MakePreset("tiny", *scene_);
-  const Survey survey = PlanSurvey(*scene_, preset.aerial, preset.mms, preset.backpack, BlockSeed(*dir_));
+  const Survey survey =
+      PlanSurvey(*scene_, preset.aerial, preset.mms, preset.backpack, BlockSeed(*dir_));
   ASSERT_EQ(survey.shots.size(), truth_->size());
   std::map<std::string, double> masked_fraction;
   std::map<std::string, int> checked;
@@ -295,7 +300,8 @@ TEST_F(TinyBlock, PlatformMasksCoverTheRigPixels) {
 
 TEST_F(TinyBlock, MovingObjectsOccupyDifferentPixelsInConsecutiveImages) {
   std::map<std::string, std::vector<int>> by_sensor;
-  for (size_t i = 0; i < truth_->size(); ++i) by_sensor[(*truth_)[i].sensor].push_back(static_cast<int>(i));
+  for (size_t i = 0; i < truth_->size(); ++i)
+    by_sensor[(*truth_)[i].sensor].push_back(static_cast<int>(i));
   int pairs = 0, identical = 0;
   std::set<std::string> platforms;
   for (const auto& [sensor, shots] : by_sensor) {

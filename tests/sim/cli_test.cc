@@ -45,11 +45,13 @@ void WriteCube(const fs::path& dir, double x0, double y0) {
     f << "ply\nformat ascii 1.0\nelement vertex 12\nproperty double x\nproperty double y\n"
          "property double z\nelement face 7\nproperty list uchar int vertex_indices\nend_header\n";
     f.precision(12);
-    const double c[8][3] = {{0, 0, 0}, {10, 0, 0}, {10, 10, 0}, {0, 10, 0},
+    const double c[8][3] = {{0, 0, 0},  {10, 0, 0},  {10, 10, 0},  {0, 10, 0},
                             {0, 0, 10}, {10, 0, 10}, {10, 10, 10}, {0, 10, 10}};
     for (auto& v : c) f << x0 + v[0] << " " << y0 + v[1] << " " << v[2] << "\n";
-    f << x0 - 50 << " " << y0 - 50 << " 0\n" << x0 + 60 << " " << y0 - 50 << " 0\n"
-      << x0 + 60 << " " << y0 + 60 << " 0\n" << x0 - 50 << " " << y0 + 60 << " 0\n";
+    f << x0 - 50 << " " << y0 - 50 << " 0\n"
+      << x0 + 60 << " " << y0 - 50 << " 0\n"
+      << x0 + 60 << " " << y0 + 60 << " 0\n"
+      << x0 - 50 << " " << y0 + 60 << " 0\n";
     f << "4 4 5 6 7\n4 0 1 5 4\n4 1 2 6 5\n4 2 3 7 6\n4 3 0 4 7\n3 8 9 10\n3 8 10 11\n";
   }
 }
@@ -60,21 +62,32 @@ TEST(Cli, RendersAGivenMeshFromGivenCameras) {
   WriteCube(dir, x0, y0);
   {
     nlohmann::json cams;
-    cams["sensors"] = {{{"id", "cam"}, {"platform", "mms"}, {"width", 64}, {"height", 48},
-                        {"fx", 50.0}, {"fy", 50.0}, {"cx", 32.0}, {"cy", 24.0}, {"k1", -0.05},
-                        {"k2", 0.0}, {"k3", 0.0}, {"p1", 0.0}, {"p2", 0.0}}};
+    cams["sensors"] = {{{"id", "cam"},
+                        {"platform", "mms"},
+                        {"width", 64},
+                        {"height", 48},
+                        {"fx", 50.0},
+                        {"fy", 50.0},
+                        {"cx", 32.0},
+                        {"cy", 24.0},
+                        {"k1", -0.05},
+                        {"k2", 0.0},
+                        {"k3", 0.0},
+                        {"p1", 0.0},
+                        {"p2", 0.0}}};
     // Looking north at the cube's south face from 20 m.
-    cams["images"] = {{{"file", "images/view.jpg"}, {"sensor", "cam"},
+    cams["images"] = {{{"file", "images/view.jpg"},
+                       {"sensor", "cam"},
                        {"time", "2019-05-21T06:00:00.000Z"},
                        {"center", {x0 + 5, y0 - 20, 5}},
                        {"world_from_cam", {{1, 0, 0}, {0, 0, 1}, {0, -1, 0}}}}};
     std::ofstream(dir / "cameras.json") << cams.dump();
   }
   int rc = 0;
-  const std::string out = Capture("render --mesh " + (dir / "cube.ply").string() + " --cameras " +
-                                      (dir / "cameras.json").string() + " --out " +
-                                      (dir / "out").string(),
-                                  &rc);
+  const std::string out =
+      Capture("render --mesh " + (dir / "cube.ply").string() + " --cameras " +
+                  (dir / "cameras.json").string() + " --out " + (dir / "out").string(),
+              &rc);
   ASSERT_EQ(rc, 0) << out;
   const cv::Mat img = cv::imread((dir / "out" / "images" / "view.jpg").string());
   // The same cube as OBJ renders the same way.
@@ -94,10 +107,10 @@ TEST(Cli, RendersAGivenMeshFromGivenCameras) {
       obj << "\n";
     }
   }
-  const std::string out_obj = Capture("render --mesh " + (dir / "cube.obj").string() +
-                                          " --cameras " + (dir / "cameras.json").string() +
-                                          " --out " + (dir / "out_obj").string(),
-                                      &rc);
+  const std::string out_obj =
+      Capture("render --mesh " + (dir / "cube.obj").string() + " --cameras " +
+                  (dir / "cameras.json").string() + " --out " + (dir / "out_obj").string(),
+              &rc);
   ASSERT_EQ(rc, 0) << out_obj;
   const cv::Mat img_obj = cv::imread((dir / "out_obj" / "images" / "view.jpg").string());
   ASSERT_FALSE(img_obj.empty());
@@ -122,7 +135,8 @@ TEST(Cli, PlansExternalScenesAlongGivenPaths) {
   std::ofstream(dir / "paths.json") << paths.dump();
   int rc = 0;
   const std::string scene = "--scene " + (dir / "cube.ply").string();
-  std::string out = Capture(scene + " --paths " + (dir / "paths.json").string() + " --dry-run --quiet", &rc);
+  std::string out =
+      Capture(scene + " --paths " + (dir / "paths.json").string() + " --dry-run --quiet", &rc);
   ASSERT_EQ(rc, 0) << out;
   const nlohmann::json summary = nlohmann::json::parse(out);
   EXPECT_GT(summary.at("aerial").get<int>(), 0);

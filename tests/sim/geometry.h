@@ -117,9 +117,7 @@ inline Vec3 DirectionFromAzEl(double az_deg, double el_deg) {
 }
 
 // Rotation about the z axis (yaw, counter-clockwise seen from above) — vehicles and people.
-inline Mat3 RotZ(double rad) {
-  return Eigen::AngleAxisd(rad, Vec3::UnitZ()).toRotationMatrix();
-}
+inline Mat3 RotZ(double rad) { return Eigen::AngleAxisd(rad, Vec3::UnitZ()).toRotationMatrix(); }
 
 // Small-angle rotation from a rotation vector (radians) — attitude errors.
 inline Mat3 RotVec(const Vec3& w) {

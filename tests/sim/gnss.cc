@@ -82,7 +82,8 @@ std::vector<InitialEo> PerturbStations(const Survey& survey, const Tracer& trace
     const double phi = std::exp(-ds / opt.mms_correlation_m);
     const double q = std::sqrt(1.0 - phi * phi);
     const Vec3 innovation(rng.Normal(), rng.Normal(), rng.Normal());
-    bias[pi] = phi * bias[pi] + q * sigma * Vec3(innovation.x(), innovation.y(), 1.5 * innovation.z());
+    bias[pi] =
+        phi * bias[pi] + q * sigma * Vec3(innovation.x(), innovation.y(), 1.5 * innovation.z());
     const double hs = Deg2Rad(mms ? opt.mms_heading_sigma_deg : opt.backpack_heading_sigma_deg);
     heading_bias[pi] = phi * heading_bias[pi] + q * hs * rng.Normal();
     double drift_sigma = 0;

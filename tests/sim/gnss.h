@@ -21,11 +21,11 @@ struct GnssOptions {
 };
 
 struct InitialEo {
-  Vec3 position;          // body origin, local frame (perturbed)
-  Mat3 world_from_body;   // perturbed
-  Vec3 sigma_m;           // declared 1-sigma of the camera centres (E, N, U)
-  double sigma_deg = 0;   // declared attitude 1-sigma
-  double canyon = 0;      // fraction of the upper sky hidden by buildings (0 open, 1 closed)
+  Vec3 position;         // body origin, local frame (perturbed)
+  Mat3 world_from_body;  // perturbed
+  Vec3 sigma_m;          // declared 1-sigma of the camera centres (E, N, U)
+  double sigma_deg = 0;  // declared attitude 1-sigma
+  double canyon = 0;     // fraction of the upper sky hidden by buildings (0 open, 1 closed)
 };
 
 // One entry per Survey::stations.

@@ -60,8 +60,8 @@ void WriteMeshPly(const std::filesystem::path& path, const Scene& s) {
   std::ostringstream h;
   h << "ply\nformat binary_little_endian 1.0\n";
   h << "comment citymesh-simulate true surface, block coordinates (EPSG:2326, metres)\n";
-  h << "comment origin " << std::fixed << s.origin.x() << " " << s.origin.y() << " "
-    << s.origin.z() << "\n";
+  h << "comment origin " << std::fixed << s.origin.x() << " " << s.origin.y() << " " << s.origin.z()
+    << "\n";
   for (int m = 0; m < static_cast<int>(Material::kCount); ++m)
     h << "comment material " << m << " " << MaterialName(static_cast<Material>(m)) << "\n";
   for (size_t r = 0; r < s.regions.size(); ++r)
@@ -130,8 +130,10 @@ PlyMesh ReadPly(const std::filesystem::path& path) {
     if (kw == "format") {
       std::string fmt;
       ls >> fmt;
-      if (fmt == "binary_little_endian") binary = true;
-      else if (fmt != "ascii") throw std::runtime_error(path.string() + ": unsupported PLY format " + fmt);
+      if (fmt == "binary_little_endian")
+        binary = true;
+      else if (fmt != "ascii")
+        throw std::runtime_error(path.string() + ": unsupported PLY format " + fmt);
     } else if (kw == "element") {
       Element e;
       ls >> e.name >> e.count;
@@ -156,7 +158,9 @@ PlyMesh ReadPly(const std::filesystem::path& path) {
   auto size_of = [&](const std::string& t) -> int {
     if (t == "char" || t == "uchar" || t == "int8" || t == "uint8") return 1;
     if (t == "short" || t == "ushort" || t == "int16" || t == "uint16") return 2;
-    if (t == "int" || t == "uint" || t == "float" || t == "int32" || t == "uint32" || t == "float32") return 4;
+    if (t == "int" || t == "uint" || t == "float" || t == "int32" || t == "uint32" ||
+        t == "float32")
+      return 4;
     if (t == "double" || t == "float64") return 8;
     throw std::runtime_error(path.string() + ": unknown PLY type " + t);
   };
@@ -171,11 +175,31 @@ PlyMesh ReadPly(const std::filesystem::path& path) {
     f.read(b, n);
     if (t == "char" || t == "int8") return static_cast<int8_t>(b[0]);
     if (t == "uchar" || t == "uint8") return static_cast<uint8_t>(b[0]);
-    if (t == "short" || t == "int16") { int16_t v; std::memcpy(&v, b, 2); return v; }
-    if (t == "ushort" || t == "uint16") { uint16_t v; std::memcpy(&v, b, 2); return v; }
-    if (t == "int" || t == "int32") { int32_t v; std::memcpy(&v, b, 4); return v; }
-    if (t == "uint" || t == "uint32") { uint32_t v; std::memcpy(&v, b, 4); return v; }
-    if (t == "float" || t == "float32") { float v; std::memcpy(&v, b, 4); return v; }
+    if (t == "short" || t == "int16") {
+      int16_t v;
+      std::memcpy(&v, b, 2);
+      return v;
+    }
+    if (t == "ushort" || t == "uint16") {
+      uint16_t v;
+      std::memcpy(&v, b, 2);
+      return v;
+    }
+    if (t == "int" || t == "int32") {
+      int32_t v;
+      std::memcpy(&v, b, 4);
+      return v;
+    }
+    if (t == "uint" || t == "uint32") {
+      uint32_t v;
+      std::memcpy(&v, b, 4);
+      return v;
+    }
+    if (t == "float" || t == "float32") {
+      float v;
+      std::memcpy(&v, b, 4);
+      return v;
+    }
     double v;
     std::memcpy(&v, b, 8);
     return v;
@@ -192,10 +216,14 @@ PlyMesh ReadPly(const std::filesystem::path& path) {
           for (size_t k = 0; k < n; ++k) idx.push_back(static_cast<uint32_t>(read_value(p.type)));
         } else {
           const double val = read_value(p.type);
-          if (p.name == "x") v.x() = val;
-          else if (p.name == "y") v.y() = val;
-          else if (p.name == "z") v.z() = val;
-          else if (p.name == "material") material = static_cast<int>(val);
+          if (p.name == "x")
+            v.x() = val;
+          else if (p.name == "y")
+            v.y() = val;
+          else if (p.name == "z")
+            v.z() = val;
+          else if (p.name == "material")
+            material = static_cast<int>(val);
         }
       }
       if (!f) throw std::runtime_error(path.string() + ": truncated PLY data");
@@ -211,7 +239,8 @@ PlyMesh ReadPly(const std::filesystem::path& path) {
   }
   for (const auto& tri : mesh.faces)
     for (uint32_t i : tri)
-      if (i >= mesh.vertices.size()) throw std::runtime_error(path.string() + ": face index out of range");
+      if (i >= mesh.vertices.size())
+        throw std::runtime_error(path.string() + ": face index out of range");
   return mesh;
 }
 

@@ -30,8 +30,10 @@ std::vector<LidarPoint> ScanReference(const Survey& survey, const Tracer& tracer
     for (int k = 0; k < n; ++k) {
       const double f = static_cast<double>(k) / n;
       const Vec3 p = a.position + (b.position - a.position) * f;
-      const double yaw = std::atan2(b.position.y() - a.position.y(), b.position.x() - a.position.x());
-      poses.push_back({p + Vec3(0, 0, h), yaw, a.platform == Platform::kMms ? uint8_t{1} : uint8_t{2}});
+      const double yaw =
+          std::atan2(b.position.y() - a.position.y(), b.position.x() - a.position.x());
+      poses.push_back(
+          {p + Vec3(0, 0, h), yaw, a.platform == Platform::kMms ? uint8_t{1} : uint8_t{2}});
     }
   }
   const int per_profile = static_cast<int>(std::lround(360.0 / opt.angle_step_deg));

@@ -19,8 +19,8 @@ struct LidarOptions {
 };
 
 struct LidarPoint {
-  Vec3 p;             // local frame
-  uint8_t platform;   // 1 = MMS, 2 = backpack
+  Vec3 p;            // local frame
+  uint8_t platform;  // 1 = MMS, 2 = backpack
   uint8_t material;
   float range_m;
 };

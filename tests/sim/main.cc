@@ -10,8 +10,9 @@
 
 int main(int argc, char** argv) {
   using namespace citymesh::sim;
-  CLI::App app{"citymesh-simulate: synthetic survey blocks (aerial oblique, MMS, backpack) with "
-               "ground truth, deterministic for a seed"};
+  CLI::App app{
+      "citymesh-simulate: synthetic survey blocks (aerial oblique, MMS, backpack) with "
+      "ground truth, deterministic for a seed"};
   app.set_version_flag("--version", "citymesh-simulate 0.1");
   SimulateOptions so;
   app.add_option("--preset", so.preset, "tiny | small | city")
@@ -44,7 +45,9 @@ int main(int argc, char** argv) {
 
   RenderMeshOptions ro;
   CLI::App* render = app.add_subcommand("render", "render a mesh from given cameras");
-  render->add_option("--mesh", ro.mesh_file, "mesh (.ply or .obj)")->required()->check(CLI::ExistingFile);
+  render->add_option("--mesh", ro.mesh_file, "mesh (.ply or .obj)")
+      ->required()
+      ->check(CLI::ExistingFile);
   render->add_option("--cameras", ro.cameras_file, "cameras.json or block.json")
       ->required()
       ->check(CLI::ExistingFile);
@@ -63,11 +66,12 @@ int main(int argc, char** argv) {
       return 2;
     }
     const SimulateSummary s = Simulate(so);
-    std::printf("{\"preset\":\"%s\",\"seed\":%llu,\"images\":%d,\"aerial\":%d,\"mms\":%d,"
-                "\"backpack\":%d,\"gcps\":%d,\"gcp_observations\":%d,\"lidar_points\":%zu,"
-                "\"seconds\":%.2f}\n",
-                so.preset.c_str(), static_cast<unsigned long long>(so.seed), s.images, s.aerial,
-                s.mms, s.backpack, s.gcps, s.gcp_observations, s.lidar_points, s.seconds);
+    std::printf(
+        "{\"preset\":\"%s\",\"seed\":%llu,\"images\":%d,\"aerial\":%d,\"mms\":%d,"
+        "\"backpack\":%d,\"gcps\":%d,\"gcp_observations\":%d,\"lidar_points\":%zu,"
+        "\"seconds\":%.2f}\n",
+        so.preset.c_str(), static_cast<unsigned long long>(so.seed), s.images, s.aerial, s.mms,
+        s.backpack, s.gcps, s.gcp_observations, s.lidar_points, s.seconds);
     return 0;
   } catch (const std::invalid_argument& e) {
     std::fprintf(stderr, "citymesh-simulate: %s\n", e.what());

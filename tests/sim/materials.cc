@@ -134,8 +134,10 @@ Rgb Brick(float u, float v, float fp, uint32_t style) {
 }
 
 Rgb Mosaic(float u, float v, float fp, uint32_t style) {
-  static const Rgb kColours[] = {{0.62f, 0.52f, 0.38f}, {0.38f, 0.48f, 0.6f},
-                                 {0.6f, 0.42f, 0.4f},   {0.62f, 0.62f, 0.58f},
+  static const Rgb kColours[] = {{0.62f, 0.52f, 0.38f},
+                                 {0.38f, 0.48f, 0.6f},
+                                 {0.6f, 0.42f, 0.4f},
+                                 {0.62f, 0.62f, 0.58f},
                                  {0.42f, 0.55f, 0.45f}};
   const Rgb base = Palette(style, kColours, 5);
   int32_t iu, iv;
@@ -151,8 +153,8 @@ Rgb Mosaic(float u, float v, float fp, uint32_t style) {
 }
 
 Rgb Plaster(float u, float v, float fp, uint32_t style) {
-  static const Rgb kColours[] = {{0.58f, 0.55f, 0.47f}, {0.45f, 0.52f, 0.45f},
-                                 {0.5f, 0.5f, 0.5f},    {0.6f, 0.5f, 0.42f}};
+  static const Rgb kColours[] = {
+      {0.58f, 0.55f, 0.47f}, {0.45f, 0.52f, 0.45f}, {0.5f, 0.5f, 0.5f}, {0.6f, 0.5f, 0.42f}};
   const Rgb base = Palette(style >> 3, kColours, 4);
   const float n = Fbm(u, v, 2.f, 0.002f, fp, style + 9u);
   const float stain = Fbm(u * 3.f, v * 0.3f, 5.f, 0.2f, fp, style + 10u);
@@ -169,8 +171,8 @@ Rgb FacadeDetail(const Rgb& wall, float u, float z, float fp, uint32_t style) {
     const int32_t ib = static_cast<int32_t>(std::floor(u / bay));
     const float in_bay = Inside(bu, 0.4f, bay, fp);
     if (z > 3.1f) {
-      static const Rgb kSign[] = {{0.6f, 0.1f, 0.08f}, {0.08f, 0.2f, 0.5f}, {0.55f, 0.45f, 0.05f},
-                                  {0.05f, 0.35f, 0.15f}};
+      static const Rgb kSign[] = {
+          {0.6f, 0.1f, 0.08f}, {0.08f, 0.2f, 0.5f}, {0.55f, 0.45f, 0.05f}, {0.05f, 0.35f, 0.15f}};
       const Rgb sign = kSign[Hash32(ib, 3, style) % 4];
       // Characters: 0.3 m blocks on the band, each a random fill of 5 cm strokes.
       int32_t cu, cz;
@@ -197,14 +199,14 @@ Rgb FacadeDetail(const Rgb& wall, float u, float z, float fp, uint32_t style) {
   const float sill = Inside(cu, 0.5f, 2.1f, fp) * Inside(fz, 0.78f, 0.9f, fp);
   Rgb c = Mix(wall, Rgb(0.55f, 0.55f, 0.52f), sill);
   if (win <= 0.f) return c;
-  const float frame = std::max(Inside(cu, 0.6f, 0.65f, fp) + Inside(cu, 1.95f, 2.0f, fp) +
-                                   Inside(cu, 1.28f, 1.32f, fp),
-                               Inside(fz, 0.9f, 0.95f, fp) + Inside(fz, 2.45f, 2.5f, fp));
+  const float frame = std::max(
+      Inside(cu, 0.6f, 0.65f, fp) + Inside(cu, 1.95f, 2.0f, fp) + Inside(cu, 1.28f, 1.32f, fp),
+      Inside(fz, 0.9f, 0.95f, fp) + Inside(fz, 2.45f, 2.5f, fp));
   const float h = HashToUnit(col_i, floor_i, style + 16u);
   Rgb glass(0.035f, 0.045f, 0.055f);
   if (h > 0.55f) {  // curtains or blinds behind the glass, different in every flat
-    static const Rgb kCurtain[] = {{0.45f, 0.4f, 0.3f}, {0.3f, 0.35f, 0.45f}, {0.5f, 0.5f, 0.48f},
-                                   {0.4f, 0.25f, 0.2f}};
+    static const Rgb kCurtain[] = {
+        {0.45f, 0.4f, 0.3f}, {0.3f, 0.35f, 0.45f}, {0.5f, 0.5f, 0.48f}, {0.4f, 0.25f, 0.2f}};
     const Rgb cur = kCurtain[Hash32(col_i, floor_i, style + 17u) % 4];
     const float drop = 0.9f + 1.6f * HashToUnit(col_i, floor_i, style + 18u);
     const float blinds = 1.f - 0.3f * Lines(fz, 0.05f, 0.008f, fp);
@@ -215,13 +217,14 @@ Rgb FacadeDetail(const Rgb& wall, float u, float z, float fp, uint32_t style) {
 }
 
 Rgb Poster(const Decal& d, float s, float t, float fp) {
-  static const Rgb kBg[] = {{0.7f, 0.1f, 0.08f}, {0.9f, 0.75f, 0.1f}, {0.1f, 0.25f, 0.65f},
-                            {0.85f, 0.85f, 0.8f}, {0.1f, 0.5f, 0.2f},  {0.6f, 0.2f, 0.5f},
+  static const Rgb kBg[] = {{0.7f, 0.1f, 0.08f},   {0.9f, 0.75f, 0.1f}, {0.1f, 0.25f, 0.65f},
+                            {0.85f, 0.85f, 0.8f},  {0.1f, 0.5f, 0.2f},  {0.6f, 0.2f, 0.5f},
                             {0.05f, 0.05f, 0.07f}, {0.95f, 0.45f, 0.1f}};
   const uint32_t seed = d.seed * 2654435761u;
   const Rgb bg = kBg[seed % 8], fg = kBg[(seed / 8 + 3) % 8];
   const float w = static_cast<float>(d.half_u), h = static_cast<float>(d.half_v);
-  const float border = 1.f - Inside(s, -w + 0.02f, w - 0.02f, fp) * Inside(t, -h + 0.02f, h - 0.02f, fp);
+  const float border =
+      1.f - Inside(s, -w + 0.02f, w - 0.02f, fp) * Inside(t, -h + 0.02f, h - 0.02f, fp);
   Rgb c = bg;
   // Title: large glyph blocks in the top quarter.
   if (t > h * 0.45f) {
@@ -230,7 +233,8 @@ Rgb Poster(const Decal& d, float s, float t, float fp) {
     c = Mix(c, fg, (g * vis + 0.6f * (1.f - vis)) * Inside(t, h * 0.5f, h * 0.9f, fp));
   } else if (t > -h * 0.35f) {
     // Picture: a few discs and a gradient, smooth content at several scales.
-    const float cx = (HashToUnit(1, 2, seed) - 0.5f) * w, cy = (HashToUnit(3, 4, seed) - 0.5f) * h * 0.5f;
+    const float cx = (HashToUnit(1, 2, seed) - 0.5f) * w,
+                cy = (HashToUnit(3, 4, seed) - 0.5f) * h * 0.5f;
     const float r = std::hypot(s - cx, t - cy);
     const float disc = Inside(r, -1.f, 0.35f * w, fp);
     c = Mix(c * (0.7f + 0.5f * (t + h) / (2.f * h)), fg * 0.8f + Rgb(0.1f, 0.1f, 0.1f), disc);
@@ -255,14 +259,16 @@ Rgb Sign(const Decal& d, float s, float t, float fp) {
     case 0: {  // speed limit: white disc, red ring, two black digits
       Rgb c = Mix(metal, red, Inside(r, -1.f, 0.3f, fp));
       c = Mix(c, white, Inside(r, -1.f, 0.23f, fp));
-      const float digit = Inside(std::abs(s), 0.03f, 0.13f, fp) * Inside(t, -0.1f, 0.1f, fp) *
-                          (1.f - Inside(std::abs(s), 0.06f, 0.1f, fp) * Inside(t, -0.06f, 0.06f, fp));
+      const float digit =
+          Inside(std::abs(s), 0.03f, 0.13f, fp) * Inside(t, -0.1f, 0.1f, fp) *
+          (1.f - Inside(std::abs(s), 0.06f, 0.1f, fp) * Inside(t, -0.06f, 0.06f, fp));
       return Mix(c, black, digit);
     }
     case 1: {  // direction: blue square, white arrow
       Rgb c = Mix(metal, blue, Inside(s, -0.29f, 0.29f, fp) * Inside(t, -0.29f, 0.29f, fp));
       const float shaft = Inside(s, -0.18f, 0.05f, fp) * Inside(t, -0.04f, 0.04f, fp);
-      const float head = Inside(s, 0.05f, 0.2f, fp) * Inside(std::abs(t), -1.f, 0.2f - s + 0.05f, fp);
+      const float head =
+          Inside(s, 0.05f, 0.2f, fp) * Inside(std::abs(t), -1.f, 0.2f - s + 0.05f, fp);
       return Mix(c, white, std::max(shaft, head));
     }
     case 2: {  // warning: white triangle with red border
@@ -273,9 +279,11 @@ Rgb Sign(const Decal& d, float s, float t, float fp) {
       return Mix(c, black, Inside(std::abs(s), -1.f, 0.015f, fp) * Inside(t, -0.12f, 0.08f, fp));
     }
     default: {  // street name plate: white with black characters
-      Rgb c = Mix(metal, white, Inside(std::abs(t), -1.f, 0.15f, fp) * Inside(std::abs(s), -1.f, 0.3f, fp));
+      Rgb c = Mix(metal, white,
+                  Inside(std::abs(t), -1.f, 0.15f, fp) * Inside(std::abs(s), -1.f, 0.3f, fp));
       const float g = Cell(s, t, 0.04f, d.seed + 5u) > 0.5f ? 1.f : 0.f;
-      return Mix(c, black, g * Inside(std::abs(t), -1.f, 0.08f, fp) * Inside(std::abs(s), -1.f, 0.25f, fp));
+      return Mix(c, black,
+                 g * Inside(std::abs(t), -1.f, 0.08f, fp) * Inside(std::abs(s), -1.f, 0.25f, fp));
     }
   }
 }
@@ -369,7 +377,8 @@ MaterialResponse EvaluateMaterial(const Scene& scene, const SurfaceSample& s) {
       break;
     }
     case Material::kTreeTrunk:
-      r.albedo = Rgb(0.16f, 0.11f, 0.07f) * (1.f + 0.5f * Fbm(u * 4.f, v * 0.5f, 0.5f, 0.003f, fp, 71u));
+      r.albedo =
+          Rgb(0.16f, 0.11f, 0.07f) * (1.f + 0.5f * Fbm(u * 4.f, v * 0.5f, 0.5f, 0.003f, fp, 71u));
       break;
     case Material::kFoliage: {
       const float w = static_cast<float>(s.p.z());
@@ -381,15 +390,19 @@ MaterialResponse EvaluateMaterial(const Scene& scene, const SurfaceSample& s) {
       r.albedo = Rgb(0.1f, 0.19f, 0.06f) * (1.f + 0.35f * Fbm(u, v, 20.f, 0.01f, fp, 81u));
       break;
     case Material::kCarPaint: {
-      static const Rgb kPaint[] = {{0.7f, 0.7f, 0.7f},  {0.45f, 0.46f, 0.48f}, {0.03f, 0.03f, 0.03f},
-                                   {0.5f, 0.04f, 0.03f}, {0.05f, 0.12f, 0.4f},  {0.55f, 0.05f, 0.04f}};
+      static const Rgb kPaint[] = {{0.7f, 0.7f, 0.7f},    {0.45f, 0.46f, 0.48f},
+                                   {0.03f, 0.03f, 0.03f}, {0.5f, 0.04f, 0.03f},
+                                   {0.05f, 0.12f, 0.4f},  {0.55f, 0.05f, 0.04f}};
       r.albedo = (s.param & kParamCarGlass) ? Rgb(0.04f, 0.05f, 0.06f) : kPaint[style % 6];
       r.mirror = 0.08f;
       break;
     }
     case Material::kPerson: {
-      static const Rgb kCloth[] = {{0.05f, 0.05f, 0.1f}, {0.6f, 0.6f, 0.58f}, {0.4f, 0.1f, 0.1f},
-                                   {0.15f, 0.3f, 0.45f}, {0.3f, 0.25f, 0.15f}};
+      static const Rgb kCloth[] = {{0.05f, 0.05f, 0.1f},
+                                   {0.6f, 0.6f, 0.58f},
+                                   {0.4f, 0.1f, 0.1f},
+                                   {0.15f, 0.3f, 0.45f},
+                                   {0.3f, 0.25f, 0.15f}};
       r.albedo = kCloth[style % 5] * (1.f + 0.3f * Fbm(u, v, 0.3f, 0.005f, fp, 91u));
       break;
     }

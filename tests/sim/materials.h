@@ -15,11 +15,11 @@ namespace citymesh::sim {
 using Rgb = Eigen::Vector3f;  // linear reflectance / radiance
 
 struct SurfaceSample {
-  Vec3 p;            // local frame
-  Vec3 n;            // unit normal, facing the viewer
+  Vec3 p;  // local frame
+  Vec3 n;  // unit normal, facing the viewer
   Material material;
-  uint32_t param;    // Scene::face_param or the moving object's parameter
-  float footprint_m; // size of one pixel on the surface
+  uint32_t param;     // Scene::face_param or the moving object's parameter
+  float footprint_m;  // size of one pixel on the surface
 };
 
 struct MaterialResponse {

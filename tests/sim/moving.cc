@@ -43,8 +43,8 @@ void AddMovingObjects(const Scene& scene, double time_s, const Vec3& camera, dou
       if (!clear(p)) continue;
       const double yaw = std::atan2(tan.y(), tan.x());
       const uint32_t colour = static_cast<uint32_t>(rng.Next() & 0xFFFF);
-      AppendOrientedBox(&out->mesh, p + Vec3(0, 0, 0.7), {2.2, 0.88, 0.4}, yaw,
-                        Material::kCarPaint, colour);
+      AppendOrientedBox(&out->mesh, p + Vec3(0, 0, 0.7), {2.2, 0.88, 0.4}, yaw, Material::kCarPaint,
+                        colour);
       AppendOrientedBox(&out->mesh, p - tan * 0.3 + Vec3(0, 0, 1.37), {1.15, 0.8, 0.27}, yaw,
                         Material::kCarPaint, colour | kParamCarGlass);
     }
@@ -79,7 +79,9 @@ void AddMovingObjects(const Scene& scene, double time_s, const Vec3& camera, dou
 
 void AddRigBody(const Station& st, DynamicSet* out) {
   const Mat3 r = BodyRotation(st);
-  const auto at = [&](double x, double y, double z) { return Vec3(st.position + r * Vec3(x, y, z)); };
+  const auto at = [&](double x, double y, double z) {
+    return Vec3(st.position + r * Vec3(x, y, z));
+  };
   if (st.platform == Platform::kMms) {
     AppendOrientedBox(&out->mesh, at(-0.05, 0, 0.7), {2.25, 0.9, 0.35}, st.yaw,
                       Material::kRigVehicle, 0);
@@ -96,8 +98,8 @@ void AddRigBody(const Station& st, DynamicSet* out) {
                       Material::kRigOperator, 0);
     AppendOrientedBox(&out->mesh, at(-0.2, 0, 1.2), {0.08, 0.17, 0.25}, st.yaw,
                       Material::kRigOperator, 0);
-    AppendOrientedBox(&out->mesh, at(-0.15, 0, 1.72), {0.02, 0.02, 0.27}, st.yaw,
-                      Material::kMetal, 0);
+    AppendOrientedBox(&out->mesh, at(-0.15, 0, 1.72), {0.02, 0.02, 0.27}, st.yaw, Material::kMetal,
+                      0);
   }
   Tag(out, DynamicKind::kRig);
 }

@@ -14,8 +14,8 @@ namespace citymesh::sim {
 enum class DynamicKind : uint8_t { kMoving = 1, kRig = 2 };
 
 struct DynamicSet {
-  Scene mesh;                      // triangles only (vertices, faces, material, param, normal)
-  std::vector<DynamicKind> kind;   // per face
+  Scene mesh;                     // triangles only (vertices, faces, material, param, normal)
+  std::vector<DynamicKind> kind;  // per face
 };
 
 // Moving objects at `time_s`; objects closer than `keep_clear_m` (horizontally) to `camera`

@@ -158,8 +158,8 @@ Survey PlanSurvey(const Scene& scene, const AerialPlan& a, const TerrestrialPlan
       const double oblique_fx = a.fx * 1.25;  // obliques carry longer lenses, as on real rigs
       AddSensor(s, Platform::kAerial, "uav", names[i],
                 MakeIntrinsics(a.width, a.height, oblique_fx, seed, 1 + i, -0.03),
-                BodyFromCam(90.0 * i, -45.0), Vec3(0.05 * std::cos(kPi / 2 * i),
-                                                    0.05 * std::sin(kPi / 2 * i), 0), 0.3);
+                BodyFromCam(90.0 * i, -45.0),
+                Vec3(0.05 * std::cos(kPi / 2 * i), 0.05 * std::sin(kPi / 2 * i), 0), 0.3);
     }
   }
   // MMS: six cameras on a roof rack at 2.5 m; front and rear look down onto the car body.
@@ -167,11 +167,11 @@ Survey PlanSurvey(const Scene& scene, const AerialPlan& a, const TerrestrialPlan
     const struct {
       const char* name;
       double yaw, pitch;
-    } cams[] = {{"front", 0, -15}, {"front-left", 45, -3}, {"left", 90, -5},
-                {"rear", 180, -15}, {"right", -90, -5},    {"front-right", -45, -3}};
+    } cams[] = {{"front", 0, -15},  {"front-left", 45, -3}, {"left", 90, -5},
+                {"rear", 180, -15}, {"right", -90, -5},     {"front-right", -45, -3}};
     for (int i = 0; i < 6; ++i) {
-      const Vec3 lever(0.12 * std::cos(Deg2Rad(cams[i].yaw)),
-                       0.12 * std::sin(Deg2Rad(cams[i].yaw)), 2.5);
+      const Vec3 lever(0.12 * std::cos(Deg2Rad(cams[i].yaw)), 0.12 * std::sin(Deg2Rad(cams[i].yaw)),
+                       2.5);
       AddSensor(s, Platform::kMms, "mms", cams[i].name,
                 MakeIntrinsics(mms.width, mms.height, mms.fx, seed, 10 + i, -0.06),
                 BodyFromCam(cams[i].yaw, cams[i].pitch), lever, 0.35);
@@ -182,8 +182,11 @@ Survey PlanSurvey(const Scene& scene, const AerialPlan& a, const TerrestrialPlan
     const struct {
       const char* name;
       double yaw, pitch;
-    } cams[] = {{"front", 0, -25}, {"left", 72, -8}, {"rear-left", 144, -8},
-                {"rear-right", -144, -8}, {"right", -72, -8}};
+    } cams[] = {{"front", 0, -25},
+                {"left", 72, -8},
+                {"rear-left", 144, -8},
+                {"rear-right", -144, -8},
+                {"right", -72, -8}};
     for (int i = 0; i < 5; ++i) {
       const Vec3 lever(-0.15 + 0.08 * std::cos(Deg2Rad(cams[i].yaw)),
                        0.08 * std::sin(Deg2Rad(cams[i].yaw)), 2.05);

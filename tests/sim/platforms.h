@@ -29,24 +29,24 @@ struct Sensor {
 
 struct Station {
   Platform platform;
-  int index = 0;             // per platform
-  double time_s = 0;         // Unix time
-  Vec3 position;             // body origin, local frame
-  double yaw = 0;            // heading, radians counter-clockwise from +x
-  double distance_m = 0;     // along the trajectory (GNSS error models are distance-based)
+  int index = 0;          // per platform
+  double time_s = 0;      // Unix time
+  Vec3 position;          // body origin, local frame
+  double yaw = 0;         // heading, radians counter-clockwise from +x
+  double distance_m = 0;  // along the trajectory (GNSS error models are distance-based)
 };
 
 struct Shot {
   int sensor = 0;
-  int station = 0;  // index into Survey::stations
-  std::string file; // relative to the block folder
-  Camera camera;    // true, local frame
+  int station = 0;   // index into Survey::stations
+  std::string file;  // relative to the block folder
+  Camera camera;     // true, local frame
 };
 
 struct AerialPlan {
   int width = 640, height = 480;
-  double fx = 800;             // pixels; nominal GSD = height_m / fx
-  double height_m = 120;       // above ground
+  double fx = 800;        // pixels; nominal GSD = height_m / fx
+  double height_m = 120;  // above ground
   int strips = 2, stations_per_strip = 2;
   double forward_overlap = 0.8, side_overlap = 0.6;
   Vec2 center = Vec2::Zero();  // local xy of the block centre

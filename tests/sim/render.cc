@@ -136,10 +136,10 @@ Vec3 SunDirection(double unix_s, double* elevation_deg, double* azimuth_deg) {
   const double gmst = std::fmod(18.697374558 + 24.06570982441908 * days, 24.0);
   const double ha = Deg2Rad(gmst * 15.0 + kLon) - ra;
   const double lat = Deg2Rad(kLat);
-  const double el = std::asin(std::sin(lat) * std::sin(dec) +
-                              std::cos(lat) * std::cos(dec) * std::cos(ha));
-  const double az = std::atan2(-std::sin(ha),
-                               std::tan(dec) * std::cos(lat) - std::sin(lat) * std::cos(ha));
+  const double el =
+      std::asin(std::sin(lat) * std::sin(dec) + std::cos(lat) * std::cos(dec) * std::cos(ha));
+  const double az =
+      std::atan2(-std::sin(ha), std::tan(dec) * std::cos(lat) - std::sin(lat) * std::cos(ha));
   double az_deg = std::fmod(Rad2Deg(az) + 360.0, 360.0);
   const double el_deg = std::max(8.0, Rad2Deg(el));  // keep daylight even for odd inputs
   if (elevation_deg) *elevation_deg = el_deg;
@@ -243,8 +243,8 @@ SampleResult Shade(const ShadeContext& c, const Vec3& org, const Vec3& dir, doub
     light += c.look.sky * (vis * static_cast<float>(0.75 + 0.25 * n.z()));
   }
   // Light bounced off the sunlit ground onto walls.
-  light += c.look.sun * static_cast<float>(0.06 * std::max(0.0, c.look.sun_dir.z()) *
-                                           (1.0 - n.z()));
+  light +=
+      c.look.sun * static_cast<float>(0.06 * std::max(0.0, c.look.sun_dir.z()) * (1.0 - n.z()));
   Rgb col = m.albedo.cwiseProduct(light);
   if (m.mirror > 0 && depth == 0) {
     const double cosi = -n.dot(dir);
@@ -318,8 +318,8 @@ RenderOutput RenderImage(const Tracer& tracer, const Tracer::Dynamic& dyn, const
         for (int k = 0; k < 3; ++k) {
           // Filmic shoulder so sunlit white paint does not clip, then sensor noise.
           float lin = 1.f - std::exp(-1.25f * c[k]);
-          const float sigma = std::sqrt(look.shot_noise * std::max(lin, 0.f) +
-                                        look.read_noise * look.read_noise);
+          const float sigma =
+              std::sqrt(look.shot_noise * std::max(lin, 0.f) + look.read_noise * look.read_noise);
           lin += static_cast<float>(rng.Normal()) * sigma;
           row[3 * x + (2 - k)] = ToByte(lin);  // BGR
         }

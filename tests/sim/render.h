@@ -60,7 +60,7 @@ class Tracer {
 
 // Illumination and camera response of one collection campaign (platform + date).
 struct Look {
-  Vec3 sun_dir;           // towards the sun, local ENU
+  Vec3 sun_dir;  // towards the sun, local ENU
   Rgb sun = Rgb(2.0f, 1.95f, 1.8f);
   Rgb sky = Rgb(0.45f, 0.55f, 0.75f);
   Rgb sky_zenith = Rgb(0.25f, 0.4f, 0.75f), sky_horizon = Rgb(0.75f, 0.8f, 0.9f);

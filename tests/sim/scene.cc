@@ -9,12 +9,11 @@
 namespace citymesh::sim {
 
 const char* MaterialName(Material m) {
-  static const char* kNames[] = {"asphalt",       "road_paint", "sidewalk_tiles", "curb",
-                                 "concrete",      "brick",      "mosaic_tiles",   "plaster",
-                                 "glass_curtain", "roof",       "poster",         "metal",
-                                 "sign_plate",    "utility_box", "tree_trunk",    "foliage",
-                                 "gcp_target",    "grass",      "car_paint",      "person",
-                                 "skin",          "rig_vehicle", "rig_operator"};
+  static const char* kNames[] = {
+      "asphalt",      "road_paint",  "sidewalk_tiles", "curb",        "concrete",    "brick",
+      "mosaic_tiles", "plaster",     "glass_curtain",  "roof",        "poster",      "metal",
+      "sign_plate",   "utility_box", "tree_trunk",     "foliage",     "gcp_target",  "grass",
+      "car_paint",    "person",      "skin",           "rig_vehicle", "rig_operator"};
   static_assert(sizeof(kNames) / sizeof(kNames[0]) == static_cast<size_t>(Material::kCount));
   return kNames[static_cast<size_t>(m)];
 }
@@ -79,8 +78,7 @@ class Builder {
     s_->faces.push_back({a, b, c});
     s_->face_material.push_back(m);
     s_->face_param.push_back(param);
-    const Vec3 n =
-        (s_->vertices[b] - s_->vertices[a]).cross(s_->vertices[c] - s_->vertices[a]);
+    const Vec3 n = (s_->vertices[b] - s_->vertices[a]).cross(s_->vertices[c] - s_->vertices[a]);
     s_->face_normal.push_back(n.normalized());
   }
   // Quad p0..p3 counter-clockwise seen from the side it faces.
@@ -102,8 +100,8 @@ class Builder {
     if (bottom) Quad({x0, y1, z0}, {x1, y1, z0}, {x1, y0, z0}, {x0, y0, z0}, side, param);
   }
   // Box rotated about z by yaw around its centre.
-  void OrientedBox(const Vec3& center, const Vec3& half, double yaw, Material side,
-                   Material top, uint32_t param = 0) {
+  void OrientedBox(const Vec3& center, const Vec3& half, double yaw, Material side, Material top,
+                   uint32_t param = 0) {
     const Mat3 r = RotZ(yaw);
     auto P = [&](double sx, double sy, double sz) {
       return Vec3(center + r * Vec3(sx * half.x(), sy * half.y(), sz * half.z()));
@@ -137,12 +135,13 @@ class Builder {
   void Blob(const Vec3& center, double radius, double squash, Material m, uint32_t param,
             double lumpiness, double yaw = 0.0) {
     const double t = (1.0 + std::sqrt(5.0)) / 2.0;
-    std::vector<Vec3> v = {{-1, t, 0}, {1, t, 0}, {-1, -t, 0}, {1, -t, 0}, {0, -1, t}, {0, 1, t},
-                           {0, -1, -t}, {0, 1, -t}, {t, 0, -1}, {t, 0, 1}, {-t, 0, -1}, {-t, 0, 1}};
+    std::vector<Vec3> v = {{-1, t, 0}, {1, t, 0}, {-1, -t, 0}, {1, -t, 0},
+                           {0, -1, t}, {0, 1, t}, {0, -1, -t}, {0, 1, -t},
+                           {t, 0, -1}, {t, 0, 1}, {-t, 0, -1}, {-t, 0, 1}};
     std::vector<std::array<int, 3>> f = {
-        {0, 11, 5}, {0, 5, 1},  {0, 1, 7},   {0, 7, 10}, {0, 10, 11}, {1, 5, 9}, {5, 11, 4},
+        {0, 11, 5},  {0, 5, 1},  {0, 1, 7},  {0, 7, 10}, {0, 10, 11}, {1, 5, 9}, {5, 11, 4},
         {11, 10, 2}, {10, 7, 6}, {7, 1, 8},  {3, 9, 4},  {3, 4, 2},   {3, 2, 6}, {3, 6, 8},
-        {3, 8, 9},  {4, 9, 5},  {2, 4, 11}, {6, 2, 10}, {8, 6, 7},   {9, 8, 1}};
+        {3, 8, 9},   {4, 9, 5},  {2, 4, 11}, {6, 2, 10}, {8, 6, 7},   {9, 8, 1}};
     for (auto& p : v) p.normalize();
     std::vector<std::array<int, 3>> f2;
     for (const auto& tri : f) {
@@ -171,15 +170,15 @@ class Builder {
     return static_cast<uint32_t>(s_->decals.size() - 1);
   }
   // A flat decal quad offset from its support by `lift` along the normal u × v.
-  void DecalQuad(const Vec3& c, const Vec3& u, const Vec3& v, double hu, double hv,
-                 Material m, uint32_t seed) {
+  void DecalQuad(const Vec3& c, const Vec3& u, const Vec3& v, double hu, double hv, Material m,
+                 uint32_t seed) {
     const uint32_t id = AddDecal(c, u, v, hu, hv, seed);
     Quad(c - u * hu - v * hv, c + u * hu - v * hv, c + u * hu + v * hv, c - u * hu + v * hv, m, id);
   }
 
   // Building from a counter-clockwise rectilinear outline and the rectangles tiling its roof.
-  void Building(int id, const std::vector<Vec2>& outline, const std::vector<Rect>& roofs,
-                double z0, double z1, Material facade, bool glass_base, bool parapet) {
+  void Building(int id, const std::vector<Vec2>& outline, const std::vector<Rect>& roofs, double z0,
+                double z1, Material facade, bool glass_base, bool parapet) {
     const uint32_t style = static_cast<uint32_t>(SplitMix64(seed_ ^ (id * 7919ull)) & 0xFFFFFF);
     const size_t n = outline.size();
     const double top = z1 + (parapet ? kParapet : 0.0);
@@ -207,8 +206,8 @@ class Builder {
       s_->facades.push_back(fp);
     }
     for (const Rect& r : roofs)
-      Quad({r.x0, r.y0, z1}, {r.x1, r.y0, z1}, {r.x1, r.y1, z1}, {r.x0, r.y1, z1},
-           Material::kRoof, style);
+      Quad({r.x0, r.y0, z1}, {r.x1, r.y0, z1}, {r.x1, r.y1, z1}, {r.x0, r.y1, z1}, Material::kRoof,
+           style);
     if (!parapet) return;
     // Inner face of the parapet: the outline offset inwards by its thickness. For rectilinear
     // outlines the offset vertex is the sum of the two adjacent inward normals.
@@ -223,8 +222,8 @@ class Builder {
     for (size_t i = 0; i < n; ++i) {
       const Vec2 a = outline[i], b = outline[(i + 1) % n];
       const Vec2 ia = inner[i], ib = inner[(i + 1) % n];
-      Quad({ib.x(), ib.y(), z1}, {ia.x(), ia.y(), z1}, {ia.x(), ia.y(), top},
-           {ib.x(), ib.y(), top}, Material::kPlaster, style | kNoWindows);
+      Quad({ib.x(), ib.y(), z1}, {ia.x(), ia.y(), z1}, {ia.x(), ia.y(), top}, {ib.x(), ib.y(), top},
+           Material::kPlaster, style | kNoWindows);
       Quad({a.x(), a.y(), top}, {b.x(), b.y(), top}, {ib.x(), ib.y(), top}, {ia.x(), ia.y(), top},
            Material::kRoof, style);
     }
@@ -261,8 +260,7 @@ class Builder {
     const Vec3 u(std::cos(facing_yaw + kPi / 2), std::sin(facing_yaw + kPi / 2), 0);
     const Vec3 f(std::cos(facing_yaw), std::sin(facing_yaw), 0);
     const Vec3 c = base + Vec3(0, 0, 2.45) + f * 0.06;
-    OrientedBox(c - f * 0.012, {0.012, 0.32, 0.32}, facing_yaw, Material::kMetal,
-                Material::kMetal);
+    OrientedBox(c - f * 0.012, {0.012, 0.32, 0.32}, facing_yaw, Material::kMetal, Material::kMetal);
     DecalQuad(c + f * 0.002, u, Vec3::UnitZ(), 0.31, 0.31, Material::kSignPlate, type);
   }
   void LampPost(const Vec3& base, double arm_yaw) {
@@ -314,8 +312,8 @@ void BuildSpecialLot(Builder& b, Scene& s, const Vec2& o, int& next_id) {
   // B1: L-shaped mosaic-tile block west of the alley.
   {
     const Rect r = R(0, 0, 24, 61);
-    b.Building(next_id++, LOutline(r, o.x() + 12, o.y() + 44), LRoofs(r, o.x() + 12, o.y() + 44),
-               0, 28, Material::kMosaicTiles, false, true);
+    b.Building(next_id++, LOutline(r, o.x() + 12, o.y() + 44), LRoofs(r, o.x() + 12, o.y() + 44), 0,
+               28, Material::kMosaicTiles, false, true);
     b.AcUnits({r.x0, r.y0}, {r.x1, r.y0}, 28, next_id - 1, 0.35);
   }
   // B2: low brick building between the two legs of the alley.
@@ -332,8 +330,8 @@ void BuildSpecialLot(Builder& b, Scene& s, const Vec2& o, int& next_id) {
   // B4: L-shaped plaster building north of the alley.
   {
     const Rect r = R(24, 16, 40, 61);
-    b.Building(next_id++, LOutline(r, o.x() + 32, o.y() + 45), LRoofs(r, o.x() + 32, o.y() + 45),
-               0, 22, Material::kPlaster, false, true);
+    b.Building(next_id++, LOutline(r, o.x() + 32, o.y() + 45), LRoofs(r, o.x() + 32, o.y() + 45), 0,
+               22, Material::kPlaster, false, true);
   }
   // B6: plaster block behind the tower.
   {
@@ -387,9 +385,8 @@ void BuildSpecialLot(Builder& b, Scene& s, const Vec2& o, int& next_id) {
   b.Gcp("GCP10", "control", P(52, -1.75, kCurbHeight), 0.8);
 
   // The backpack's way in: sidewalk -> alley mouth -> leg 1 -> corner -> leg 2 -> dead end.
-  s.alley_path.points = {P(25.5, -1.75, kCurbHeight), P(25.5, -0.05, kCurbHeight),
-                         P(25.5, 0.05, 0),           P(25.5, 14.5, 0),
-                         P(38.5, 14.5, 0)};
+  s.alley_path.points = {P(25.5, -1.75, kCurbHeight), P(25.5, -0.05, kCurbHeight), P(25.5, 0.05, 0),
+                         P(25.5, 14.5, 0), P(38.5, 14.5, 0)};
   const auto add_region = [&](const std::string& name, const std::string& desc, Vec3 lo, Vec3 hi) {
     s.regions.push_back({name, desc, {lo, hi}});
   };
@@ -558,11 +555,10 @@ Scene BuildScene(const SceneConfig& cfg, uint64_t seed) {
       }
       Path walk;  // middle of the sidewalk ring, counter-clockwise
       const double o = sw / 2;
-      walk.points = {Vec3(lot.x0 - o, lot.y0 - o, kCurbHeight),
-                     Vec3(lot.x1 + o, lot.y0 - o, kCurbHeight),
-                     Vec3(lot.x1 + o, lot.y1 + o, kCurbHeight),
-                     Vec3(lot.x0 - o, lot.y1 + o, kCurbHeight),
-                     Vec3(lot.x0 - o, lot.y0 - o, kCurbHeight)};
+      walk.points = {
+          Vec3(lot.x0 - o, lot.y0 - o, kCurbHeight), Vec3(lot.x1 + o, lot.y0 - o, kCurbHeight),
+          Vec3(lot.x1 + o, lot.y1 + o, kCurbHeight), Vec3(lot.x0 - o, lot.y1 + o, kCurbHeight),
+          Vec3(lot.x0 - o, lot.y0 - o, kCurbHeight)};
       s.sidewalk_paths.push_back(walk);
       if (i == cfg.special_x && j == cfg.special_y) {
         BuildSpecialLot(b, s, Vec2(lot.x0, lot.y0), next_id);
@@ -573,10 +569,14 @@ Scene BuildScene(const SceneConfig& cfg, uint64_t seed) {
         for (double x = lot.x0 + 6; x < lot.x1 - 4; x += rng.Uniform(10, 18)) {
           const double pick = rng.Uniform();
           const Vec3 base(x, lot.y0 - sw + 0.45, kCurbHeight);
-          if (pick < 0.3) b.Tree(base, static_cast<uint32_t>(next_id * 31 + x));
-          else if (pick < 0.55) b.LampPost(base, -kPi / 2);
-          else if (pick < 0.8) b.SignPole(base, -kPi / 2, static_cast<uint32_t>(rng.UniformInt(0, 3)));
-          else b.UtilityBox(Vec3(x, lot.y0 - 0.6, kCurbHeight), 0);
+          if (pick < 0.3)
+            b.Tree(base, static_cast<uint32_t>(next_id * 31 + x));
+          else if (pick < 0.55)
+            b.LampPost(base, -kPi / 2);
+          else if (pick < 0.8)
+            b.SignPole(base, -kPi / 2, static_cast<uint32_t>(rng.UniformInt(0, 3)));
+          else
+            b.UtilityBox(Vec3(x, lot.y0 - 0.6, kCurbHeight), 0);
         }
         // A ground target on every generic lot's west sidewalk, so that larger presets have
         // control everywhere; every third is a check point.
@@ -592,8 +592,8 @@ Scene BuildScene(const SceneConfig& cfg, uint64_t seed) {
   // Per-face region label: the first region box containing the face centroid.
   s.face_region.assign(s.faces.size(), Scene::kNoRegion);
   for (size_t f = 0; f < s.faces.size(); ++f) {
-    const Vec3 c = (s.vertices[s.faces[f][0]] + s.vertices[s.faces[f][1]] +
-                    s.vertices[s.faces[f][2]]) / 3.0;
+    const Vec3 c =
+        (s.vertices[s.faces[f][0]] + s.vertices[s.faces[f][1]] + s.vertices[s.faces[f][2]]) / 3.0;
     for (size_t r = 0; r < s.regions.size(); ++r) {
       if (s.regions[r].box.Contains(c)) {
         s.face_region[f] = static_cast<uint8_t>(r);

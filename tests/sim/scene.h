@@ -31,11 +31,11 @@ enum class Material : uint8_t {
   kFoliage,
   kGcpTarget,
   kGrass,
-  kCarPaint,      // moving cars
-  kPerson,        // moving pedestrians
-  kSkin,          // heads of pedestrians and of the backpack operator
-  kRigVehicle,    // the MMS car itself
-  kRigOperator,   // the backpack operator's clothes
+  kCarPaint,     // moving cars
+  kPerson,       // moving pedestrians
+  kSkin,         // heads of pedestrians and of the backpack operator
+  kRigVehicle,   // the MMS car itself
+  kRigOperator,  // the backpack operator's clothes
   kCount
 };
 const char* MaterialName(Material m);
@@ -64,8 +64,8 @@ struct Region {
 
 struct FacadePlane {
   int building = 0;
-  Vec3 normal;                   // outward, horizontal
-  std::array<Vec3, 4> corners;   // local frame, counter-clockwise seen from outside
+  Vec3 normal;                  // outward, horizontal
+  std::array<Vec3, 4> corners;  // local frame, counter-clockwise seen from outside
   Material material = Material::kPlaster;
 };
 
@@ -78,15 +78,15 @@ struct Path {
 };
 
 struct CarLane {
-  Path path;          // lane centre line
-  double speed_mps;   // along the path
+  Path path;         // lane centre line
+  double speed_mps;  // along the path
 };
 
 // Preset-dependent size of the generated city.
 struct SceneConfig {
-  int blocks_x = 3, blocks_y = 3;   // city blocks; the special block sits at (sx, sy)
+  int blocks_x = 3, blocks_y = 3;  // city blocks; the special block sits at (sx, sy)
   int special_x = 1, special_y = 1;
-  double pitch_m = 80.0;            // distance between road centre lines
+  double pitch_m = 80.0;  // distance between road centre lines
   int cars_per_lane = 2;
   int pedestrians_per_sidewalk = 2;
 };

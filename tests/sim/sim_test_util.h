@@ -50,7 +50,8 @@ inline fs::path GenerateTiny(const std::string& tag, uint64_t seed) {
   const fs::path dir = MakeTempDir(tag);
   const int rc = RunSimulator("--preset tiny --seed " + std::to_string(seed) + " --quiet --out " +
                               (dir / "block").string() + " > " + (dir / "summary.json").string());
-  if (rc != 0) throw std::runtime_error("citymesh-simulate failed with status " + std::to_string(rc));
+  if (rc != 0)
+    throw std::runtime_error("citymesh-simulate failed with status " + std::to_string(rc));
   return dir / "block";
 }
 

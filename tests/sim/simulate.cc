@@ -80,9 +80,9 @@ Preset MakePreset(const std::string& name, const Scene& scene) {
   const double P = p.scene.pitch_m;
   const double bx = p.scene.special_x * P, by = p.scene.special_y * P;
   const Path& road = SpecialRoad(scene, p.scene);
-  p.aerial.start_utc = "2016-11-07T02:31:05Z";   // 10:31 HKT, the UAV campaign
-  p.mms.start_utc = "2019-05-21T06:12:40Z";      // 14:12 HKT
-  p.backpack.start_utc = "2019-05-22T01:45:10Z"; // 09:45 HKT
+  p.aerial.start_utc = "2016-11-07T02:31:05Z";    // 10:31 HKT, the UAV campaign
+  p.mms.start_utc = "2019-05-21T06:12:40Z";       // 14:12 HKT
+  p.backpack.start_utc = "2019-05-22T01:45:10Z";  // 09:45 HKT
   p.mms.speed_mps = 8.0;
   p.backpack.speed_mps = 1.1;
   if (name == "tiny") {
@@ -120,9 +120,10 @@ Preset MakePreset(const std::string& name, const Scene& scene) {
     p.backpack.spacing_m = 1.0;
     p.backpack.runs = {{scene.alley_path, 0.0, scene.alley_path.Length() - 0.5}};
     // Around the special block on its sidewalk ring, too.
-    const size_t ring = static_cast<size_t>(p.scene.special_y * p.scene.blocks_x + p.scene.special_x);
-    p.backpack.runs.push_back({scene.sidewalk_paths.at(ring), 0.0,
-                               scene.sidewalk_paths.at(ring).Length() - 1.0});
+    const size_t ring =
+        static_cast<size_t>(p.scene.special_y * p.scene.blocks_x + p.scene.special_x);
+    p.backpack.runs.push_back(
+        {scene.sidewalk_paths.at(ring), 0.0, scene.sidewalk_paths.at(ring).Length() - 1.0});
     p.lidar.profile_spacing_m = 0.5;
   }
   return p;
@@ -381,8 +382,8 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
     AddMovingObjects(scene, st.time_s, shot.camera.pose.center, 2.0, range, opt.seed, &set);
     AddRigBody(st, &set);
     const Tracer::Dynamic dyn(tracer, set);
-    const RenderOutput r = RenderImage(tracer, dyn, shot.camera, looks[shot.station],
-                                       sensor.vignetting, opt.seed, i);
+    const RenderOutput r =
+        RenderImage(tracer, dyn, shot.camera, looks[shot.station], sensor.vignetting, opt.seed, i);
     std::vector<uchar> jpg;
     cv::imencode(".jpg", r.image, jpg, jpeg_params);
     WriteFile(out / shot.file, jpg.data(), jpg.size());
@@ -490,7 +491,8 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
     j["sigma_m"] = Vec3Json(Vec3(s, s, s), 4);
     Json obs = Json::array();
     for (const Obs& o : gcp_obs[g])
-      obs.push_back({{"image", survey.shots[o.shot].file}, {"u", Round(o.u, 3)}, {"v", Round(o.v, 3)}});
+      obs.push_back(
+          {{"image", survey.shots[o.shot].file}, {"u", Round(o.u, 3)}, {"v", Round(o.v, 3)}});
     j["observations"] = obs;
     gcps.push_back(j);
     true_gcps.push_back({{"id", gcp.id},
@@ -526,7 +528,8 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
   cams["sensors"] = true_sensors;
   cams["images"] = true_images;
   WriteText(out / "truth" / "cameras.json", cams.dump(1) + "\n");
-  WriteText(out / "truth" / "gcps.json", Json({{"crs", scene.crs}, {"gcps", true_gcps}}).dump(1) + "\n");
+  WriteText(out / "truth" / "gcps.json",
+            Json({{"crs", scene.crs}, {"gcps", true_gcps}}).dump(1) + "\n");
   WriteText(out / "truth" / "regions.json",
             Json({{"crs", scene.crs}, {"regions", true_regions}}).dump(1) + "\n");
   Json planes = Json::array();
@@ -539,14 +542,16 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
                       {"material", MaterialName(f.material)},
                       {"corners", corners}});
   }
-  WriteText(out / "truth" / "planes.json", Json({{"crs", scene.crs}, {"planes", planes}}).dump(1) + "\n");
+  WriteText(out / "truth" / "planes.json",
+            Json({{"crs", scene.crs}, {"planes", planes}}).dump(1) + "\n");
   {
     const AerialPlan& a = preset.aerial;
     Json gsd;
-    gsd["aerial"] = {{"nadir_gsd_m", Round(a.height_m / a.fx, 5)},
-                     {"oblique_gsd_m_at_center", Round(a.height_m / std::cos(kPi / 4) / (a.fx * 1.25), 5)},
-                     {"flying_height_m", a.height_m},
-                     {"image_size", {a.width, a.height}}};
+    gsd["aerial"] = {
+        {"nadir_gsd_m", Round(a.height_m / a.fx, 5)},
+        {"oblique_gsd_m_at_center", Round(a.height_m / std::cos(kPi / 4) / (a.fx * 1.25), 5)},
+        {"flying_height_m", a.height_m},
+        {"image_size", {a.width, a.height}}};
     gsd["mms"] = {{"gsd_m_at_10m", Round(10.0 / preset.mms.fx, 5)},
                   {"rig_height_m", 2.5},
                   {"spacing_m", preset.mms.spacing_m},

@@ -17,17 +17,17 @@ struct SimulateOptions {
   uint64_t seed = 1;
   std::string out_dir;
   bool contact_sheet = false;
-  int samples_per_pixel = 4;    // rounded to a square number (2x2, 3x3, ...)
+  int samples_per_pixel = 4;  // rounded to a square number (2x2, 3x3, ...)
   int jpeg_quality = 92;
   double io_error_scale = 1.0;  // calibration error of the block's IO vs truth (0 = exact)
   double gcp_pixel_sigma = 0.3;
   double gcp_survey_sigma_m = 0.01;
   GnssOptions gnss;
   bool quiet = false;
-  bool dry_run = false;         // plan only: count images, write nothing
-  std::string scene_file;       // external scene (.ply) instead of the procedural city
-  std::string paths_file;       // with scene_file: MMS / backpack paths (JSON), optional
-  void Check() const;  // throws std::invalid_argument naming the field
+  bool dry_run = false;    // plan only: count images, write nothing
+  std::string scene_file;  // external scene (.ply) instead of the procedural city
+  std::string paths_file;  // with scene_file: MMS / backpack paths (JSON), optional
+  void Check() const;      // throws std::invalid_argument naming the field
 };
 
 struct Preset {
