@@ -11,23 +11,9 @@ add_citymesh_library(citymesh_api
   SOURCES block.cc schemas.cc problem.cc pipeline.cc http_client.cc sha256.cc
   DEPS absl::status absl::statusor absl::strings nlohmann_json::nlohmann_json Boost::headers
        OpenSSL::Crypto citymesh_valijson Eigen3::Eigen Threads::Threads)
-# Same generator as citymesh_embed_files() (cmake/EmbedFiles.cmake), called directly because that
-# helper's custom command lacks VERBATIM: with more than one file the ';'-separated list reaches
-# the shell unquoted and the build fails. Switch back once the helper is fixed.
-set(_api_embedded ${PROJECT_BINARY_DIR}/generated/citymesh_api_embedded.cc)
-set(_api_schema_files)
-foreach(f ${CITYMESH_API_SCHEMAS})
-  list(APPEND _api_schema_files ${CMAKE_CURRENT_SOURCE_DIR}/${f})
-endforeach()
-add_custom_command(OUTPUT ${_api_embedded}
-  COMMAND ${CMAKE_COMMAND} -DOUT=${_api_embedded}
-          -DFUNCTION=citymesh::api::internal::EmbeddedSchemaFiles -DHEADER=api/embedded_schemas.h
-          -DBASE_DIR=${CMAKE_CURRENT_SOURCE_DIR}/schemas "-DFILES=${_api_schema_files}"
-          -P ${PROJECT_SOURCE_DIR}/cmake/EmbedFiles.cmake
-  DEPENDS ${_api_schema_files} ${PROJECT_SOURCE_DIR}/cmake/EmbedFiles.cmake
-  COMMENT "Embedding citymesh_api JSON Schemas"
-  VERBATIM)
-target_sources(citymesh_api PRIVATE ${_api_embedded})
+citymesh_embed_files(citymesh_api FUNCTION citymesh::api::internal::EmbeddedSchemaFiles
+  HEADER api/embedded_schemas.h BASE_DIR ${CMAKE_CURRENT_SOURCE_DIR}/schemas
+  FILES ${CITYMESH_API_SCHEMAS})
 
 add_citymesh_test(api block SOURCES block_test.cc DEPS citymesh_api)
 add_citymesh_test(api schemas SOURCES schemas_test.cc DEPS citymesh_api)

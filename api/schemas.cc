@@ -1,5 +1,6 @@
 #include "api/schemas.h"
 
+#include <algorithm>
 #include <map>
 #include <memory>
 #include <string>
@@ -149,23 +150,37 @@ absl::Status ValidateAgainstSchema(std::string_view schema, const nlohmann::json
 }
 
 namespace {
-struct TooDeep {};
+// The deepest nesting of arrays and objects in JSON text, strings skipped. A scan before parsing
+// (rather than a parser callback) bounds the depth whatever the parser does with callbacks.
+int MaxNestingDepth(std::string_view text) {
+  int depth = 0, deepest = 0;
+  bool in_string = false, escaped = false;
+  for (char c : text) {
+    if (in_string) {
+      if (escaped) escaped = false;
+      else if (c == '\\') escaped = true;
+      else if (c == '"') in_string = false;
+      continue;
+    }
+    if (c == '"') in_string = true;
+    else if (c == '[' || c == '{') deepest = std::max(deepest, ++depth);
+    else if (c == ']' || c == '}') --depth;
+  }
+  return deepest;
+}
 }  // namespace
 
 absl::StatusOr<nlohmann::json> ParseJsonText(std::string_view text) {
   // nlohmann parses any depth, but recursive consumers (dump, validators, checks) would overflow
   // the stack on "[[[[..." bodies; no citymesh document nests anywhere near this deep.
   constexpr int kMaxDepth = 64;
-  auto limit_depth = [](int depth, nlohmann::json::parse_event_t, nlohmann::json&) {
-    if (depth > kMaxDepth) throw TooDeep{};
-    return true;
-  };
-  try {
-    return nlohmann::json::parse(text, limit_depth);
-  } catch (const TooDeep&) {
+  if (MaxNestingDepth(text) > kMaxDepth) {
     return WithField(absl::InvalidArgumentError(
                          absl::StrCat("malformed JSON: nested deeper than ", kMaxDepth, " levels")),
                      "");
+  }
+  try {
+    return nlohmann::json::parse(text);
   } catch (const nlohmann::json::exception& e) {
     // nlohmann's what() reads "[json.exception.parse_error.101] parse error at line 1, ...".
     std::string what = e.what();

@@ -42,7 +42,7 @@ def bench_upload(server, token, workdir):
             block = os.urandom(1 << 20)
             h.update(block)
             f.write(block)
-    manifest, _ = make_block(None, n_images=3, width=32, height=24)
+    manifest, _ = make_block(None, n_images=4, width=32, height=24)
     manifest["reference"] = {"file": "reference/big.ply", "kind": "lidar"}
     c = Client(server.url, token)
     ds = c.post("/v1/datasets", body=manifest).json()["id"]
@@ -67,7 +67,7 @@ def bench_upload(server, token, workdir):
 
 
 def bench_poll(server, token, worker_token):
-    manifest, files = make_block(None, n_images=3, width=32, height=24)
+    manifest, files = make_block(None, n_images=4, width=32, height=24)
     c = Client(server.url, token)
     ds = c.post("/v1/datasets", body=manifest).json()["id"]
     for rel, data in files.items():
@@ -98,8 +98,8 @@ def bench_poll(server, token, worker_token):
 
 def main():
     workdir = tempfile.mkdtemp(prefix="citymesh-bench-")
-    server = Server(data_dir=os.path.join(workdir, "data") if os.makedirs(
-        os.path.join(workdir, "data")) is None else None).start()
+    os.makedirs(os.path.join(workdir, "data"))
+    server = Server(data_dir=os.path.join(workdir, "data")).start()
     try:
         token = server.token("bench")
         worker_token = server.token("bench", worker=True)

@@ -178,8 +178,10 @@ class Server:
     def __init__(self, data_dir=None, extra_args=(), local_workers=0, port=0, config=None):
         self.data_dir = data_dir or tempfile.mkdtemp(prefix="citymesh-it-")
         self.port = port
+        self.config_path = None
         if config is not None:
             path = os.path.join(self.data_dir, "..", os.path.basename(self.data_dir) + ".config.json")
+            self.config_path = path
             with open(path, "w") as f:
                 json.dump(config, f)
             extra_args = list(extra_args) + ["--config", path]
@@ -264,10 +266,12 @@ class Server:
     def cleanup(self):
         self.stop()
         shutil.rmtree(self.data_dir, ignore_errors=True)
-        try:
-            os.unlink(self.log_path)
-        except OSError:
-            pass
+        for path in (self.log_path, self.config_path):
+            try:
+                if path:
+                    os.unlink(path)
+            except OSError:
+                pass
 
 
 def free_port():

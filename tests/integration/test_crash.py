@@ -3,10 +3,11 @@ resume from the stored offset, the job completes, PRAGMA integrity_check is ok, 
 kill -9 of a worker mid-task: the lease expires and another worker finishes the job."""
 import os
 import shutil
+import socket
 import tempfile
-import threading
 import time
 import unittest
+import urllib.parse
 
 from harness import (RECORDER, Client, Server, Worker, free_port, make_block, sha256_bytes,
                      upload_file, wait_job)
@@ -22,6 +23,19 @@ def running_stage(client, job, stage):
         if s["name"] == stage and s["status"] == "running" and s["progress"] > 0:
             return True
     return False
+
+
+def open_partial_chunk(url, token, dataset_id, rel, data, start, length):
+    """Sends a chunk's headers and half of its body, and leaves the connection open."""
+    parts = urllib.parse.urlparse(url)
+    s = socket.create_connection((parts.hostname, parts.port), timeout=10)
+    end = min(start + length, len(data))
+    head = (f"PUT /v1/datasets/{dataset_id}/files/{rel} HTTP/1.1\r\n"
+            f"Host: {parts.hostname}:{parts.port}\r\nAuthorization: Bearer {token}\r\n"
+            f"Content-Range: bytes {start}-{end - 1}/{len(data)}\r\n"
+            f"Content-Length: {end - start}\r\n\r\n").encode()
+    s.sendall(head + data[start:start + (end - start) // 2])
+    return s
 
 
 def wait_for(predicate, timeout=60, what="condition"):
@@ -65,34 +79,43 @@ class CrashTest(unittest.TestCase):
         self.assertEqual(r.status, 201, r)
         ds = r.json()["id"]
 
-        # Upload in the background and kill the server while bytes are flowing.
-        failure = []
-
-        def uploader():
-            try:
-                self.upload_all(ds, files)
-            except Exception as e:  # noqa: BLE001 - the kill is expected to break the upload
-                failure.append(e)
-
-        t = threading.Thread(target=uploader)
-        t.start()
-        time.sleep(0.6)
+        # Half of the files go up whole; one more gets two acknowledged chunks; then a third
+        # chunk is on the wire (headers and half its body sent) when the server is killed.
+        names = sorted(files)
+        half = names[: len(names) // 2]
+        for rel in half:
+            upload_file(c, ds, rel, files[rel], chunk=32 * 1024)
+        victim = names[len(names) // 2]
+        data = files[victim]
+        chunk = 32 * 1024
+        self.assertGreater(len(data), 3 * chunk)
+        for start in (0, chunk):
+            r = c.put(f"/v1/datasets/{ds}/files/{victim}", body=data[start:start + chunk],
+                      headers={"Content-Range": f"bytes {start}-{start + chunk - 1}/{len(data)}"})
+            self.assertEqual(r.status, 200, r)
+        sock = open_partial_chunk(self.server.url, self.user, ds, victim, data, 2 * chunk, chunk)
+        time.sleep(0.3)
         self.server.kill9()
-        t.join()
-        self.assertTrue(failure, "the upload finished before the kill; make the block larger")
+        sock.close()
         self.server.start()
         self.assertEqual(self.server.integrity_check(), "ok")
 
-        # What the server acknowledged is still there: HEAD offsets are whole, and resuming from
-        # them completes every file with the right sha256.
+        # What the server acknowledged is still there: finished files are complete with their
+        # sha256, the victim kept at least its two acknowledged chunks and never more than it got.
         c = Client(self.server.url, self.user)
-        partial = 0
-        for rel, data in files.items():
+        stored = {f["path"]: f for f in c.get(f"/v1/datasets/{ds}").json()["files"]}
+        for rel in half:
+            self.assertTrue(stored[rel]["complete"], rel)
+            self.assertEqual(stored[rel]["sha256"], sha256_bytes(files[rel]), rel)
+        h = c.request("HEAD", f"/v1/datasets/{ds}/files/{victim}")
+        self.assertEqual(h.status, 200)
+        offset = int(h.headers["upload-offset"])
+        self.assertGreaterEqual(offset, 2 * chunk)
+        self.assertLessEqual(offset, 2 * chunk + chunk // 2)
+        for rel in names[len(names) // 2 + 1:]:
             h = c.request("HEAD", f"/v1/datasets/{ds}/files/{rel}")
-            self.assertEqual(h.status, 200, rel)
-            off = int(h.headers["upload-offset"])
-            self.assertLessEqual(off, len(data))
-            partial += 0 < off < len(data)
+            self.assertEqual(int(h.headers["upload-offset"]), 0, rel)
+        # Resuming from the stored offsets completes every file.
         self.upload_all(ds, files)
         r = c.post(f"/v1/datasets/{ds}/commit")
         self.assertEqual(r.status, 200, r)
