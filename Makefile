@@ -3,7 +3,10 @@ BUILD_DIR ?= build
 JOBS ?= $(shell nproc)
 CMAKE_FLAGS ?=
 BIN := $(BUILD_DIR)/bin
+# ccache hits across clones in other folders (CI builds a fresh clone): paths relative to the
+# tree, and the working directory kept out of the hash although -g records it.
 export CCACHE_BASEDIR := $(CURDIR)
+export CCACHE_NOHASHDIR := 1
 
 .PHONY: deps configure build test demo bench clean
 

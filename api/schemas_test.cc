@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <thread>
@@ -124,8 +125,10 @@ TEST(SchemasTest, ParseJsonText) {
 // two validators are shown to agree on them.
 TEST(SchemasTest, TestdataAgreesWithAjv) {
   int valid = 0, invalid = 0;
+  const char* source_dir = std::getenv("CITYMESH_SOURCE_DIR");  // set by ctest
+  ASSERT_NE(source_dir, nullptr) << "run through ctest, or set CITYMESH_SOURCE_DIR";
   for (const auto& entry : std::filesystem::directory_iterator(
-           std::filesystem::path(CITYMESH_SOURCE_DIR) / "api/testdata")) {
+           std::filesystem::path(source_dir) / "api/testdata")) {
     std::string name = entry.path().filename().string();
     if (!name.starts_with("block_")) continue;
     std::ifstream in(entry.path());

@@ -38,8 +38,8 @@ function(add_citymesh_test module name)
   add_executable(${exe} ${ARG_SOURCES})
   citymesh_target_defaults(${exe})
   target_link_libraries(${exe} PRIVATE ${ARG_DEPS} GTest::gtest GTest::gtest_main GTest::gmock)
-  target_compile_definitions(${exe} PRIVATE
-    CITYMESH_SOURCE_DIR="${PROJECT_SOURCE_DIR}" CITYMESH_BINARY_DIR="${PROJECT_BINARY_DIR}")
+  # Tests find the tree through the environment below, not compile definitions: an absolute
+  # path in the command line would make every test object a ccache miss in another clone.
   add_test(NAME ${module}/${name} COMMAND ${exe})
   if(NOT ARG_TIMEOUT)
     set(ARG_TIMEOUT 300)

@@ -25,7 +25,8 @@ namespace fs = std::filesystem;
 
 std::string BinDir() {
   const char* dir = std::getenv("CITYMESH_BIN_DIR");
-  return dir ? dir : CITYMESH_BINARY_DIR "/bin";
+  // Without ctest's environment: test binaries live in build/bin beside the server.
+  return dir ? dir : fs::read_symlink("/proc/self/exe").parent_path().string();
 }
 
 std::string RunCommand(const std::string& command) {

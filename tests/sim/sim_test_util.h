@@ -23,7 +23,9 @@ namespace fs = std::filesystem;
 
 inline std::string SimulatorBinary() {
   const char* dir = std::getenv("CITYMESH_BIN_DIR");
-  return (fs::path(dir ? dir : CITYMESH_BINARY_DIR "/bin") / "citymesh-simulate").string();
+  // Without ctest's environment: test binaries live in build/bin beside the simulator.
+  fs::path bin = dir ? fs::path(dir) : fs::read_symlink("/proc/self/exe").parent_path();
+  return (bin / "citymesh-simulate").string();
 }
 
 inline fs::path MakeTempDir(const std::string& tag) {
