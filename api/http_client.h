@@ -106,4 +106,8 @@ class HttpClient {
   std::unique_ptr<Impl> impl_;
 };
 
+// Percent-encodes a '/'-separated path for a request target (dataset file paths, artifact and
+// input names), keeping the slashes and RFC 3986 unreserved characters.
+std::string EncodeUrlPath(std::string_view path);
+
 }  // namespace citymesh::api

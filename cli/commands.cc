@@ -18,6 +18,7 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "api/block.h"
+#include "api/http_client.h"
 #include "api/pipeline.h"
 #include "api/problem.h"
 #include "api/schemas.h"
@@ -45,20 +46,6 @@ extern "C" void OnInterrupt(int) {
 
 absl::Status Interrupted() { return absl::CancelledError("interrupted"); }
 std::string MessageOf(const absl::Status& status) { return std::string(status.message()); }
-
-// Percent-encodes each segment of a '/'-separated path, keeping the slashes.
-std::string EncodePath(std::string_view path) {
-  static constexpr char kHex[] = "0123456789ABCDEF";
-  std::string out;
-  for (unsigned char c : path) {
-    if (std::isalnum(c) || c == '-' || c == '_' || c == '.' || c == '~' || c == '/') {
-      out.push_back(static_cast<char>(c));
-    } else {
-      out += {'%', kHex[c >> 4], kHex[c & 15]};
-    }
-  }
-  return out;
-}
 
 void SleepMillis(uint64_t ms) { std::this_thread::sleep_for(std::chrono::milliseconds(ms)); }
 
@@ -89,7 +76,8 @@ absl::Status UploadFile(api::HttpClient& client, const std::string& dataset_id,
                         const SubmitOptions& options, TransferProgress& progress) {
   absl::StatusOr<std::string> sha = api::Sha256File(local);
   if (!sha.ok()) return sha.status();
-  const std::string target = absl::StrCat("/v1/datasets/", dataset_id, "/files/", EncodePath(name));
+  const std::string target =
+      absl::StrCat("/v1/datasets/", dataset_id, "/files/", api::EncodeUrlPath(name));
   uint64_t counted = 0;  // bytes of this file shown in the progress bar
   auto show_stored = [&](uint64_t stored) {
     progress.AddBytes(static_cast<int64_t>(stored) - static_cast<int64_t>(counted));
@@ -326,7 +314,7 @@ absl::StatusOr<nlohmann::json> WatchJob(const Connection& connection, const std:
   client_options.sse_idle_timeout = std::chrono::seconds(60);
   api::HttpClient client(connection.server, connection.token, client_options);
   JobBoard board(stderr, IsTerminal(stderr));
-  const std::string job_target = absl::StrCat("/jobs/", EncodePath(job_id));
+  const std::string job_target = absl::StrCat("/jobs/", api::EncodeUrlPath(job_id));
   nlohmann::json last;
   int failures = 0;
   while (true) {
@@ -382,7 +370,7 @@ absl::Status FetchResults(const Connection& connection, const std::string& job_i
                           const fs::path& out_dir) {
   api::HttpClient client(connection.server, connection.token);
   absl::StatusOr<api::HttpResponse> answer =
-      client.Request("GET", absl::StrCat("/jobs/", EncodePath(job_id), "/results"));
+      client.Request("GET", absl::StrCat("/jobs/", api::EncodeUrlPath(job_id), "/results"));
   if (!answer.ok()) return answer.status();
   if (answer->status != 200)
     return StatusOfAnswer(absl::StrCat("results of job ", job_id), *answer);
@@ -408,10 +396,11 @@ absl::Status FetchResults(const Connection& connection, const std::string& job_i
     fs::create_directories(path.parent_path(), error);
     absl::Status last;
     for (int attempt = 1; attempt <= 4; ++attempt) {
-      absl::StatusOr<api::HttpResponse> got = client.GetToFile(
-          href.empty() ? absl::StrCat("/jobs/", EncodePath(job_id), "/artifacts/", EncodePath(name))
-                       : TargetOfHref(href),
-          path);
+      absl::StatusOr<api::HttpResponse> got =
+          client.GetToFile(href.empty() ? absl::StrCat("/jobs/", api::EncodeUrlPath(job_id),
+                                                       "/artifacts/", api::EncodeUrlPath(name))
+                                        : TargetOfHref(href),
+                           path);
       if (IsTransient(got)) {
         last = absl::UnavailableError(absl::StrCat(name, ": ", TransientText(got)));
         SleepMillis(BackoffMillis(attempt));
@@ -443,7 +432,7 @@ absl::Status FetchResults(const Connection& connection, const std::string& job_i
 absl::Status PrintStatus(const Connection& connection, const std::string& job_id, bool as_json) {
   api::HttpClient client(connection.server, connection.token);
   const std::string target =
-      job_id.empty() ? "/jobs?limit=500" : absl::StrCat("/jobs/", EncodePath(job_id));
+      job_id.empty() ? "/jobs?limit=500" : absl::StrCat("/jobs/", api::EncodeUrlPath(job_id));
   absl::StatusOr<api::HttpResponse> answer = client.Request("GET", target);
   if (!answer.ok()) return answer.status();
   if (answer->status != 200) return StatusOfAnswer(job_id.empty() ? "jobs" : job_id, *answer);

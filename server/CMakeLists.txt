@@ -4,7 +4,7 @@
 #   citymesh_server_app    auth, datasets + uploads + archives, scheduler, router/handlers
 add_citymesh_library(citymesh_server_store
   SOURCES store/db.cc store/blob.cc
-  DEPS citymesh_schema absl::status absl::statusor absl::strings SQLite::SQLite3 OpenSSL::Crypto)
+  DEPS citymesh_api citymesh_schema absl::status absl::statusor absl::strings SQLite::SQLite3 OpenSSL::Crypto)
 
 if(TARGET citymesh_api)
   add_citymesh_library(citymesh_server_http

@@ -116,7 +116,7 @@ absl::StatusOr<ArchiveResult> ExtractArchive(const std::filesystem::path& archiv
     std::filesystem::path staged = staging_dir / Cat(entries, ".file");
     int fd = ::open(staged.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
     if (fd < 0) return absl::InternalError(Cat("creating ", staged.string()));
-    Sha256Hasher hasher;
+    Sha256 hasher;
     int64_t size = 0;
     for (;;) {
       la_ssize_t n = archive_read_data(a.get(), buffer.data(), buffer.size());
@@ -132,12 +132,12 @@ absl::StatusOr<ArchiveResult> ExtractArchive(const std::filesystem::path& archiv
       total_bytes += n;
       if (size > limits.max_file_bytes || total_bytes > limits.max_total_bytes) {
         ::close(fd);
-        return HttpError(413, "archive-too-large",
-                         Cat("archive entry '", original, "' expands beyond the limit of ",
-                             size > limits.max_file_bytes ? limits.max_file_bytes
-                                                          : limits.max_total_bytes,
-                             " bytes"),
-                         original);
+        return HttpError(
+            413, "archive-too-large",
+            Cat("archive entry '", original, "' expands beyond the limit of ",
+                size > limits.max_file_bytes ? limits.max_file_bytes : limits.max_total_bytes,
+                " bytes"),
+            original);
       }
       hasher.Update(buffer.data(), n);
       for (la_ssize_t done = 0; done < n;) {
@@ -150,20 +150,20 @@ absl::StatusOr<ArchiveResult> ExtractArchive(const std::filesystem::path& archiv
       }
     }
     ::close(fd);
-    ExtractedFile file{path, staged, hasher.Hex(), size};
+    ExtractedFile file{path, staged, hasher.FinalHex(), size};
     if (match->sha256 && *match->sha256 != file.sha256) {
-      return HttpError(422, "sha256-mismatch",
-                       Cat("file '", path, "' in the archive has sha256 ", file.sha256,
-                           " but the manifest says ", *match->sha256,
-                           "; nothing from this archive was stored"),
-                       path);
+      return HttpError(
+          422, "sha256-mismatch",
+          Cat("file '", path, "' in the archive has sha256 ", file.sha256,
+              " but the manifest says ", *match->sha256, "; nothing from this archive was stored"),
+          path);
     }
     if (match->size && *match->size != file.size) {
-      return HttpError(422, "size-mismatch",
-                       Cat("file '", path, "' in the archive has ", file.size,
-                           " bytes but the manifest says ", *match->size,
-                           "; nothing from this archive was stored"),
-                       path);
+      return HttpError(
+          422, "size-mismatch",
+          Cat("file '", path, "' in the archive has ", file.size, " bytes but the manifest says ",
+              *match->size, "; nothing from this archive was stored"),
+          path);
     }
     if (auto it = index_of.find(path); it != index_of.end()) {
       result.files[it->second] = file;  // a later entry of the same path replaces the earlier

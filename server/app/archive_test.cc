@@ -13,7 +13,10 @@ using testing::Harness;
 struct Entry {
   Entry(std::string name, std::string data, mode_t type = AE_IFREG, std::string link = "",
         bool hardlink = false)
-      : name(std::move(name)), data(std::move(data)), type(type), link(std::move(link)),
+      : name(std::move(name)),
+        data(std::move(data)),
+        type(type),
+        link(std::move(link)),
         hardlink(hardlink) {}
   std::string name;
   std::string data;
@@ -114,8 +117,7 @@ TEST(Archive, HostileEntriesRefuseTheWholeArchiveAndStoreNothing) {
     EXPECT_EQ(r.json()["field"], c.entry.name) << c.what;
     auto dataset = h.Call("GET", "/v1/datasets/" + id).json();
     EXPECT_EQ(dataset["files_complete"], 1) << c.what;  // only block.json
-    EXPECT_FALSE(std::filesystem::exists(h.dir() / "datasets" / id / "files" / "images"))
-        << c.what;
+    EXPECT_FALSE(std::filesystem::exists(h.dir() / "datasets" / id / "files" / "images")) << c.what;
     EXPECT_FALSE(std::filesystem::exists(h.dir() / "evil.jpg"));
     EXPECT_FALSE(std::filesystem::exists(std::filesystem::path("/tmp/evil.jpg")));
   }
@@ -124,10 +126,10 @@ TEST(Archive, HostileEntriesRefuseTheWholeArchiveAndStoreNothing) {
 TEST(Archive, WrongShaOrGarbageStoresNothing) {
   Harness h;
   std::string id = h.CreateDataset();
-  auto r = h.Call("POST", "/v1/datasets/" + id + "/archive",
-                  BuildArchive({{"images/b.jpg", Harness::ImageB()},
-                                {"images/a.jpg", std::string(10000, 'z')}},
-                               Format::kTar));
+  auto r = h.Call(
+      "POST", "/v1/datasets/" + id + "/archive",
+      BuildArchive({{"images/b.jpg", Harness::ImageB()}, {"images/a.jpg", std::string(10000, 'z')}},
+                   Format::kTar));
   EXPECT_EQ(r.status, 422) << r.body;
   EXPECT_EQ(r.json()["field"], "images/a.jpg");
   EXPECT_EQ(h.Call("GET", "/v1/datasets/" + id).json()["files_complete"], 1);

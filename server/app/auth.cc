@@ -30,8 +30,7 @@ absl::StatusOr<std::string> CreateToken(Store& store, const std::string& tenant,
         .Run();
     c.Prepare(
          "INSERT INTO tokens (sha256, kind, tenant_id, created_ms, label) VALUES (?, ?, ?, ?, ?)")
-        .BindAll(Sha256Hex(token), kind == TokenKind::kUser ? "user" : "worker", tenant, now,
-                 label)
+        .BindAll(Sha256Hex(token), kind == TokenKind::kUser ? "user" : "worker", tenant, now, label)
         .Run();
     return absl::OkStatus();
   });

@@ -50,15 +50,20 @@ nlohmann::json PagedList(nlohmann::json items, int64_t total, const Paging& pagi
   nlohmann::json links = nlohmann::json::array();
   links.push_back({{"href", href(paging.offset)}, {"rel", "self"}, {"type", "application/json"}});
   if (paging.offset + paging.limit < total) {
-    links.push_back({{"href", href(paging.offset + paging.limit)}, {"rel", "next"},
+    links.push_back({{"href", href(paging.offset + paging.limit)},
+                     {"rel", "next"},
                      {"type", "application/json"}});
   }
   if (paging.offset > 0) {
     links.push_back({{"href", href(std::max<int64_t>(0, paging.offset - paging.limit))},
-                     {"rel", "prev"}, {"type", "application/json"}});
+                     {"rel", "prev"},
+                     {"type", "application/json"}});
   }
-  return {{"items", std::move(items)}, {"total", total}, {"limit", paging.limit},
-          {"offset", paging.offset}, {"links", links}};
+  return {{"items", std::move(items)},
+          {"total", total},
+          {"limit", paging.limit},
+          {"offset", paging.offset},
+          {"links", links}};
 }
 
 absl::StatusOr<nlohmann::json> ParseJsonBody(const std::string& body) {
@@ -70,21 +75,6 @@ absl::StatusOr<nlohmann::json> ParseJsonBody(const std::string& body) {
                      Cat("the request body is not valid JSON: ", parsed.status().message()), "");
   }
   return std::move(*parsed);
-}
-
-std::string EncodePath(const std::string& path) {
-  static const char* kHex = "0123456789ABCDEF";
-  std::string out;
-  for (unsigned char c : path) {
-    if (std::isalnum(c) || c == '-' || c == '_' || c == '.' || c == '~' || c == '/') {
-      out.push_back(static_cast<char>(c));
-    } else {
-      out.push_back('%');
-      out.push_back(kHex[c >> 4]);
-      out.push_back(kHex[c & 15]);
-    }
-  }
-  return out;
 }
 
 }  // namespace citymesh::server

@@ -32,6 +32,5 @@ nlohmann::json PagedList(nlohmann::json items, int64_t total, const Paging& pagi
 absl::StatusOr<nlohmann::json> ParseJsonBody(const std::string& body);
 
 // Percent-encodes everything but unreserved characters and '/'.
-std::string EncodePath(const std::string& path);
 
 }  // namespace citymesh::server

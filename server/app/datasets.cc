@@ -84,8 +84,8 @@ void Datasets::UnlockFile(const std::string& key) {
 
 absl::Status Datasets::CheckOwned(Conn& c, const std::string& tenant, const std::string& id,
                                   std::string* status) {
-  auto s = c.Prepare("SELECT status FROM datasets WHERE id = ? AND tenant_id = ?")
-               .BindAll(id, tenant);
+  auto s =
+      c.Prepare("SELECT status FROM datasets WHERE id = ? AND tenant_id = ?").BindAll(id, tenant);
   if (!s.Step()) return DatasetNotFound(id);
   if (status != nullptr) *status = s.Text(0);
   return absl::OkStatus();
@@ -111,11 +111,12 @@ absl::StatusOr<nlohmann::json> Datasets::Render(Conn& c, const std::string& id, 
     complete += f.Int(4);
     stored += f.Int(2);
     if (with_files) {
-      files.push_back({{"path", f.Text(0)},
-                       {"sha256", f.IsNull(1) ? nlohmann::json(nullptr) : nlohmann::json(f.Text(1))},
-                       {"stored_bytes", f.Int(2)},
-                       {"size", f.IsNull(3) ? nlohmann::json(nullptr) : nlohmann::json(f.Int(3))},
-                       {"complete", f.Int(4) == 1}});
+      files.push_back(
+          {{"path", f.Text(0)},
+           {"sha256", f.IsNull(1) ? nlohmann::json(nullptr) : nlohmann::json(f.Text(1))},
+           {"stored_bytes", f.Int(2)},
+           {"size", f.IsNull(3) ? nlohmann::json(nullptr) : nlohmann::json(f.Int(3))},
+           {"complete", f.Int(4) == 1}});
     }
   }
   if (with_files) dataset["files"] = std::move(files);
@@ -187,8 +188,7 @@ absl::StatusOr<nlohmann::json> Datasets::Create(const std::string& tenant,
                  static_cast<int64_t>(body.size()), Sha256Hex(body))
         .Run();
     for (const auto& [path, expected] : files) {
-      c.Prepare(
-           "INSERT INTO files (dataset_id, path, expected_sha256, size) VALUES (?, ?, ?, ?)")
+      c.Prepare("INSERT INTO files (dataset_id, path, expected_sha256, size) VALUES (?, ?, ?, ?)")
           .BindAll(id, path, expected.sha256, expected.size)
           .Run();
     }
@@ -273,7 +273,8 @@ absl::Status Datasets::Delete(const std::string& tenant, const std::string& id) 
                     .BindAll(id);
     if (busy.Step()) {
       return HttpError(409, "dataset-in-use",
-                       Cat("job '", busy.Text(0), "' of this dataset is still running; cancel it "
+                       Cat("job '", busy.Text(0),
+                           "' of this dataset is still running; cancel it "
                            "first"),
                        "id");
     }
@@ -293,19 +294,19 @@ absl::StatusOr<nlohmann::json> Datasets::Commit(const std::string& tenant, const
     if (absl::Status owned = CheckOwned(c, tenant, id); !owned.ok()) return owned;
     std::vector<std::string> missing;
     {
-      auto s = c.Prepare(
-                    "SELECT path FROM files WHERE dataset_id = ? AND complete = 0 ORDER BY path")
-                   .BindAll(id);
+      auto s =
+          c.Prepare("SELECT path FROM files WHERE dataset_id = ? AND complete = 0 ORDER BY path")
+              .BindAll(id);
       while (s.Step()) missing.push_back(s.Text(0));
     }
     if (!missing.empty()) {
       std::string list;
       for (size_t i = 0; i < missing.size() && i < 5; ++i) list += (i ? ", " : "") + missing[i];
-      absl::Status status = HttpError(
-          409, "dataset-incomplete",
-          Cat(missing.size(), " file", missing.size() == 1 ? " is" : "s are",
-              " not uploaded yet: ", list, missing.size() > 5 ? ", ..." : ""),
-          missing.front());
+      absl::Status status =
+          HttpError(409, "dataset-incomplete",
+                    Cat(missing.size(), " file", missing.size() == 1 ? " is" : "s are",
+                        " not uploaded yet: ", list, missing.size() > 5 ? ", ..." : ""),
+                    missing.front());
       return api::WithExtra(status, {{"missing", missing}});
     }
     c.Prepare("UPDATE datasets SET status = 'ready', updated_ms = ? WHERE id = ?")
@@ -363,7 +364,8 @@ nlohmann::json Datasets::FileJson(const std::string& id, const std::string& path
   return out;
 }
 
-// ---- file upload ----------------------------------------------------------------------------------
+// ---- file upload
+// ----------------------------------------------------------------------------------
 
 class FileUploadSink : public BodySink {
  public:
@@ -374,15 +376,15 @@ class FileUploadSink : public BodySink {
   }
 
   // Set up by Datasets::OpenFileUpload.
-  bool discard = false;        // the file is already complete: a resend is a no-op
+  bool discard = false;  // the file is already complete: a resend is a no-op
   int fd = -1;
-  int64_t stored = 0;          // durable bytes before this request
-  int64_t skip = 0;            // leading body bytes already stored
-  std::optional<int64_t> total;  // the file's full size when known
+  int64_t stored = 0;                  // durable bytes before this request
+  int64_t skip = 0;                    // leading body bytes already stored
+  std::optional<int64_t> total;        // the file's full size when known
   std::optional<int64_t> body_length;  // the bytes this request promises
-  bool whole_file = false;     // no Content-Range: the body is the file
+  bool whole_file = false;             // no Content-Range: the body is the file
   std::optional<std::string> expected_sha256;
-  bool hash_from_start = false;  // the hasher sees every byte of the file
+  bool hash_from_start = false;       // the hasher sees every byte of the file
   bool expected_from_header = false;  // expected_sha256 came from X-Content-SHA256
 
   absl::Status Write(const char* data, size_t size) override {
@@ -401,10 +403,10 @@ class FileUploadSink : public BodySink {
                        Cat("the body runs past the file's size of ", *total, " bytes"), path_);
     }
     if (end > owner_.limits_.max_file_bytes) {
-      return HttpError(413, "file-too-large",
-                       Cat("the file exceeds the per-file limit of ",
-                           owner_.limits_.max_file_bytes, " bytes"),
-                       path_);
+      return HttpError(
+          413, "file-too-large",
+          Cat("the file exceeds the per-file limit of ", owner_.limits_.max_file_bytes, " bytes"),
+          path_);
     }
     if (hash_from_start) hasher_.Update(data, size);
     size_t done = 0;
@@ -430,10 +432,10 @@ class FileUploadSink : public BodySink {
       absl::Status kept = Persist();
       Release();
       if (!kept.ok()) return ProblemResponse(kept);
-      return ProblemResponse(HttpError(400, "body-length-mismatch",
-                                       Cat("the body has ", received_,
-                                           " bytes but Content-Range announced ", *body_length),
-                                       path_));
+      return ProblemResponse(HttpError(
+          400, "body-length-mismatch",
+          Cat("the body has ", received_, " bytes but Content-Range announced ", *body_length),
+          path_));
     }
     int64_t now_stored = stored + written_;
     bool complete = whole_file ? true : (total && now_stored == *total);
@@ -475,7 +477,7 @@ class FileUploadSink : public BodySink {
     if (absl::Status synced = FsyncFd(fd, PartPath()); !synced.ok()) return ProblemResponse(synced);
     std::string sha;
     if (hash_from_start) {
-      sha = hasher_.Hex();
+      sha = hasher_.FinalHex();
     } else {
       auto hashed = Sha256OfFile(PartPath(), size);
       if (!hashed.ok()) return ProblemResponse(hashed.status());
@@ -497,19 +499,18 @@ class FileUploadSink : public BodySink {
             // A hash that came with a request (not from the manifest) was wrong or the data
             // was: either way the next attempt starts without it.
             if (expected_from_header) {
-              c.Prepare(
-                   "UPDATE files SET header_sha256 = NULL WHERE dataset_id = ? AND path = ?")
+              c.Prepare("UPDATE files SET header_sha256 = NULL WHERE dataset_id = ? AND path = ?")
                   .BindAll(id_, path_)
                   .Run();
             }
             return absl::OkStatus();
           })
           .IgnoreError();
-      return ProblemResponse(HttpError(
-          422, "sha256-mismatch",
-          Cat("'", path_, "' has sha256 ", sha, " but ", *expected_sha256,
-              " was expected; the stored part was discarded, upload the file again"),
-          path_));
+      return ProblemResponse(
+          HttpError(422, "sha256-mismatch",
+                    Cat("'", path_, "' has sha256 ", sha, " but ", *expected_sha256,
+                        " was expected; the stored part was discarded, upload the file again"),
+                    path_));
     }
     ::close(fd);
     fd = -1;
@@ -541,7 +542,7 @@ class FileUploadSink : public BodySink {
   std::string id_, path_, lock_key_;
   int64_t written_ = 0;
   int64_t received_ = 0;
-  Sha256Hasher hasher_;
+  Sha256 hasher_;
   bool ended_ = false;
   bool released_ = false;
 };
@@ -623,16 +624,15 @@ absl::StatusOr<std::unique_ptr<BodySink>> Datasets::OpenFileUpload(const std::st
     return HttpError(409, "dataset-committed", "the dataset is committed; it takes no more data",
                      path);
   }
-  std::optional<int64_t> total = range ? range->total : std::optional<int64_t>(
-                                                            head.content_length
-                                                                ? std::optional<int64_t>(
-                                                                      *head.content_length)
-                                                                : std::nullopt);
+  std::optional<int64_t> total =
+      range
+          ? range->total
+          : std::optional<int64_t>(
+                head.content_length ? std::optional<int64_t>(*head.content_length) : std::nullopt);
   if (size && total && *size != *total) {
-    return HttpError(400, "size-mismatch",
-                     Cat("the upload says the file has ", *total, " bytes but the manifest says ",
-                         *size),
-                     path);
+    return HttpError(
+        400, "size-mismatch",
+        Cat("the upload says the file has ", *total, " bytes but the manifest says ", *size), path);
   }
   if (total && *total > limits_.max_file_bytes) {
     return HttpError(413, "file-too-large",
@@ -642,11 +642,11 @@ absl::StatusOr<std::unique_ptr<BodySink>> Datasets::OpenFileUpload(const std::st
   }
   int64_t start = range ? range->start : 0;
   if (start > sink->stored) {
-    absl::Status status = HttpError(
-        409, "offset-mismatch",
-        Cat("the chunk starts at byte ", start, " but only ", sink->stored,
-            " bytes are stored; resume from Upload-Offset ", sink->stored),
-        path);
+    absl::Status status =
+        HttpError(409, "offset-mismatch",
+                  Cat("the chunk starts at byte ", start, " but only ", sink->stored,
+                      " bytes are stored; resume from Upload-Offset ", sink->stored),
+                  path);
     return api::WithExtra(status, {{"stored_bytes", sink->stored}});
   }
   sink->skip = sink->stored - start;
@@ -678,7 +678,8 @@ absl::StatusOr<std::unique_ptr<BodySink>> Datasets::OpenFileUpload(const std::st
   return std::unique_ptr<BodySink>(std::move(sink));
 }
 
-// ---- archive upload -------------------------------------------------------------------------------
+// ---- archive upload
+// -------------------------------------------------------------------------------
 
 class ArchiveUploadSink : public BodySink {
  public:
@@ -689,10 +690,9 @@ class ArchiveUploadSink : public BodySink {
   absl::Status Write(const char* data, size_t size) override {
     total_ += static_cast<int64_t>(size);
     if (total_ > owner_.limits_.max_archive_bytes) {
-      return HttpError(413, "archive-too-large",
-                       Cat("the archive exceeds the limit of ", owner_.limits_.max_archive_bytes,
-                           " bytes"),
-                       "");
+      return HttpError(
+          413, "archive-too-large",
+          Cat("the archive exceeds the limit of ", owner_.limits_.max_archive_bytes, " bytes"), "");
     }
     size_t done = 0;
     while (done < size) {
@@ -739,7 +739,8 @@ absl::StatusOr<std::unique_ptr<BodySink>> Datasets::OpenArchiveUpload(const std:
     return HttpError(409, "dataset-committed", "the dataset is committed; it takes no more data",
                      "id");
   }
-  if (head.content_length && static_cast<int64_t>(*head.content_length) > limits_.max_archive_bytes) {
+  if (head.content_length &&
+      static_cast<int64_t>(*head.content_length) > limits_.max_archive_bytes) {
     return HttpError(413, "archive-too-large",
                      Cat("the archive exceeds the limit of ", limits_.max_archive_bytes, " bytes"),
                      "");
@@ -754,9 +755,9 @@ absl::StatusOr<std::unique_ptr<BodySink>> Datasets::OpenArchiveUpload(const std:
 Response Datasets::ArchiveFinish(const std::string& id, const fs::path& archive) {
   std::map<std::string, ExpectedFile> expected;
   absl::Status read = store_.Read([&](Conn& c) {
-    auto s = c.Prepare(
-                  "SELECT path, expected_sha256, size, complete FROM files WHERE dataset_id = ?")
-                 .BindAll(id);
+    auto s =
+        c.Prepare("SELECT path, expected_sha256, size, complete FROM files WHERE dataset_id = ?")
+            .BindAll(id);
     while (s.Step()) {
       expected[s.Text(0)] = ExpectedFile{s.OptText(1), s.OptInt(2), s.Int(3) == 1};
     }

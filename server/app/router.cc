@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "absl/strings/numbers.h"
+#include "api/http_client.h"
 #include "api/pipeline.h"
 #include "api/schemas.h"
 #include "server/app/common.h"
@@ -143,13 +144,15 @@ nlohmann::json ProcessSummary() {
 
 }  // namespace
 
-// ---- config ---------------------------------------------------------------------------------------
+// ---- config
+// ---------------------------------------------------------------------------------------
 
 absl::Status LoadConfigFile(const std::string& path, ServerConfig& config) {
   std::ifstream in(path);
   if (!in) return absl::NotFoundError(Cat("--config: cannot read ", path));
   nlohmann::json json = nlohmann::json::parse(in, nullptr, false);
-  if (!json.is_object()) return absl::InvalidArgumentError(Cat("--config ", path, ": not a JSON object"));
+  if (!json.is_object())
+    return absl::InvalidArgumentError(Cat("--config ", path, ": not a JSON object"));
   auto number = [&](const nlohmann::json& obj, const std::string& key, auto& out,
                     const std::string& where) -> absl::Status {
     if (!obj[key].is_number_integer() || obj[key].get<int64_t>() <= 0) {
@@ -161,22 +164,35 @@ absl::Status LoadConfigFile(const std::string& path, ServerConfig& config) {
   };
   for (const auto& [key, value] : json.items()) {
     absl::Status s = absl::OkStatus();
-    if (key == "lease_seconds") s = number(json, key, config.lease_seconds, "");
-    else if (key == "max_attempts") s = number(json, key, config.max_attempts, "");
-    else if (key == "backoff_cap_seconds") s = number(json, key, config.backoff_cap_seconds, "");
-    else if (key == "io_threads") s = number(json, key, config.io_threads, "");
+    if (key == "lease_seconds")
+      s = number(json, key, config.lease_seconds, "");
+    else if (key == "max_attempts")
+      s = number(json, key, config.max_attempts, "");
+    else if (key == "backoff_cap_seconds")
+      s = number(json, key, config.backoff_cap_seconds, "");
+    else if (key == "io_threads")
+      s = number(json, key, config.io_threads, "");
     else if (key == "limits") {
-      if (!value.is_object()) return absl::InvalidArgumentError(Cat("--config ", path, ": limits must be an object"));
+      if (!value.is_object())
+        return absl::InvalidArgumentError(Cat("--config ", path, ": limits must be an object"));
       for (const auto& [lkey, lvalue] : value.items()) {
         (void)lvalue;
-        if (lkey == "max_body_bytes") s = number(value, lkey, config.max_body_bytes, "limits.");
-        else if (lkey == "max_file_bytes") s = number(value, lkey, config.max_file_bytes, "limits.");
-        else if (lkey == "max_archive_bytes") s = number(value, lkey, config.max_archive_bytes, "limits.");
-        else if (lkey == "max_header_bytes") s = number(value, lkey, config.max_header_bytes, "limits.");
-        else if (lkey == "header_timeout_seconds") s = number(value, lkey, config.header_timeout_seconds, "limits.");
-        else if (lkey == "idle_timeout_seconds") s = number(value, lkey, config.idle_timeout_seconds, "limits.");
-        else if (lkey == "body_timeout_seconds") s = number(value, lkey, config.body_timeout_seconds, "limits.");
-        else return absl::InvalidArgumentError(Cat("--config ", path, ": unknown key limits.", lkey));
+        if (lkey == "max_body_bytes")
+          s = number(value, lkey, config.max_body_bytes, "limits.");
+        else if (lkey == "max_file_bytes")
+          s = number(value, lkey, config.max_file_bytes, "limits.");
+        else if (lkey == "max_archive_bytes")
+          s = number(value, lkey, config.max_archive_bytes, "limits.");
+        else if (lkey == "max_header_bytes")
+          s = number(value, lkey, config.max_header_bytes, "limits.");
+        else if (lkey == "header_timeout_seconds")
+          s = number(value, lkey, config.header_timeout_seconds, "limits.");
+        else if (lkey == "idle_timeout_seconds")
+          s = number(value, lkey, config.idle_timeout_seconds, "limits.");
+        else if (lkey == "body_timeout_seconds")
+          s = number(value, lkey, config.body_timeout_seconds, "limits.");
+        else
+          return absl::InvalidArgumentError(Cat("--config ", path, ": unknown key limits.", lkey));
         if (!s.ok()) return s;
       }
     } else {
@@ -187,7 +203,8 @@ absl::Status LoadConfigFile(const std::string& path, ServerConfig& config) {
   return absl::OkStatus();
 }
 
-// ---- metrics --------------------------------------------------------------------------------------
+// ---- metrics
+// --------------------------------------------------------------------------------------
 
 void Metrics::Observe(const std::string& method, int status, double seconds) {
   static const std::set<std::string> kMethods = {"GET", "HEAD", "POST", "PUT", "DELETE", "OPTIONS"};
@@ -222,9 +239,13 @@ std::string Metrics::Render(const Scheduler::Gauges& gauges) const {
   std::snprintf(sum, sizeof sum, "%.6f", seconds_sum_);
   out += Cat("citymesh_http_request_seconds_sum ", sum, "\n");
   out += Cat("citymesh_http_request_seconds_count ", seconds_count_, "\n");
-  out += "# HELP citymesh_queue_depth Tasks waiting for a worker.\n# TYPE citymesh_queue_depth gauge\n";
+  out +=
+      "# HELP citymesh_queue_depth Tasks waiting for a worker.\n# TYPE citymesh_queue_depth "
+      "gauge\n";
   out += Cat("citymesh_queue_depth ", gauges.queue_depth, "\n");
-  out += "# HELP citymesh_leases_active Tasks leased to a worker now.\n# TYPE citymesh_leases_active gauge\n";
+  out +=
+      "# HELP citymesh_leases_active Tasks leased to a worker now.\n# TYPE citymesh_leases_active "
+      "gauge\n";
   out += Cat("citymesh_leases_active ", gauges.leases_active, "\n");
   out += "# HELP citymesh_jobs Jobs by status.\n# TYPE citymesh_jobs gauge\n";
   for (const auto& [status, count] : gauges.jobs_by_status) {
@@ -233,7 +254,8 @@ std::string Metrics::Render(const Scheduler::Gauges& gauges) const {
   return out;
 }
 
-// ---- app ------------------------------------------------------------------------------------------
+// ---- app
+// ------------------------------------------------------------------------------------------
 
 absl::StatusOr<std::unique_ptr<App>> App::Open(const fs::path& data_dir, ServerConfig config,
                                                SchedulerOptions scheduler_options) {
@@ -357,8 +379,12 @@ HttpApplication::Opened App::OpenSink(const Request& head) {
        public:
         OutputSink(Scheduler& scheduler, std::string task, std::string lease, std::string name,
                    fs::path staged, std::optional<std::string> sha)
-            : scheduler_(scheduler), task_(std::move(task)), lease_(std::move(lease)),
-              name_(std::move(name)), staged_(std::move(staged)), sha_(std::move(sha)) {
+            : scheduler_(scheduler),
+              task_(std::move(task)),
+              lease_(std::move(lease)),
+              name_(std::move(name)),
+              staged_(std::move(staged)),
+              sha_(std::move(sha)) {
           tmp_ = staged_;
           tmp_ += ".tmp";
           if (MakeDirs(staged_.parent_path()).ok()) {
@@ -375,7 +401,7 @@ HttpApplication::Opened App::OpenSink(const Request& head) {
         }
         Response Finish() override {
           out_.close();
-          std::string sha = hasher_.Hex();
+          std::string sha = hasher_.FinalHex();
           if (sha_ && *sha_ != sha) {
             Abort();
             return ProblemResponse(HttpError(
@@ -386,7 +412,8 @@ HttpApplication::Opened App::OpenSink(const Request& head) {
           if (absl::Status moved = DurableRename(tmp_, staged_); !moved.ok()) {
             return ProblemResponse(moved);
           }
-          absl::Status recorded = scheduler_.RecordOutput(task_, lease_, name_, sha, size_, staged_);
+          absl::Status recorded =
+              scheduler_.RecordOutput(task_, lease_, name_, sha, size_, staged_);
           if (!recorded.ok()) return ProblemResponse(recorded);
           finished_ = true;
           return JsonResponse(201, {{"name", name_}, {"sha256", sha}, {"size", size_}});
@@ -404,7 +431,7 @@ HttpApplication::Opened App::OpenSink(const Request& head) {
         fs::path staged_, tmp_;
         std::optional<std::string> sha_;
         std::ofstream out_;
-        Sha256Hasher hasher_;
+        Sha256 hasher_;
         int64_t size_ = 0;
         bool finished_ = false;
       };
@@ -450,12 +477,12 @@ absl::StatusOr<Response> App::ServeBlob(const Request& request, const BlobRef& b
   }
   uint64_t offset = 0, length = size;
   const std::string& range = request.Header("range");
-  if (!range.empty() && (request.Header("if-range").empty() || request.Header("if-range") == etag)) {
+  if (!range.empty() &&
+      (request.Header("if-range").empty() || request.Header("if-range") == etag)) {
     auto unsatisfiable = [&]() {
-      absl::Status status = HttpError(416, "range-not-satisfiable",
-                                      Cat("Range '", range, "' does not fit the ", size,
-                                          " bytes of the file"),
-                                      "Range");
+      absl::Status status = HttpError(
+          416, "range-not-satisfiable",
+          Cat("Range '", range, "' does not fit the ", size, " bytes of the file"), "Range");
       return status;
     };
     if (range.rfind("bytes=", 0) != 0 || range.find(',') != std::string::npos) {
@@ -644,11 +671,11 @@ absl::StatusOr<Response> App::Route(Request& request) {
       if (!file.ok()) return file.status();
       auto offset = datasets_->Offset(tenant, id, *file);
       if (!offset.ok()) return offset.status();
-      nlohmann::json body = {{"path", *file},
-                             {"stored_bytes", offset->stored_bytes},
-                             {"complete", offset->complete},
-                             {"size", offset->size ? nlohmann::json(*offset->size)
-                                                   : nlohmann::json(nullptr)}};
+      nlohmann::json body = {
+          {"path", *file},
+          {"stored_bytes", offset->stored_bytes},
+          {"complete", offset->complete},
+          {"size", offset->size ? nlohmann::json(*offset->size) : nlohmann::json(nullptr)}};
       Response response = JsonResponse(200, body);
       response.Header("Upload-Offset", Cat(offset->stored_bytes));
       response.Header("X-Upload-Complete", offset->complete ? "true" : "false");
@@ -662,10 +689,10 @@ absl::StatusOr<Response> App::Route(Request& request) {
   if (is_processes) {
     if (n == 1) {
       if (m != "GET") return MethodNotAllowed(m, path);
-      return JsonResponse(200, {{"processes", {ProcessSummary()}},
-                                {"links",
-                                 {{{"href", "/processes"}, {"rel", "self"},
-                                   {"type", "application/json"}}}}});
+      return JsonResponse(
+          200,
+          {{"processes", {ProcessSummary()}},
+           {"links", {{{"href", "/processes"}, {"rel", "self"}, {"type", "application/json"}}}}});
     }
     if (parts[1] != "reconstruct") {
       return HttpError(404, "no-such-process", Cat("no process '", parts[1], "'"), "processID");
@@ -685,10 +712,9 @@ absl::StatusOr<Response> App::Route(Request& request) {
             {"schema", request_schema.is_object() && request_schema.contains("definitions")
                            ? request_schema["definitions"]["options"]
                            : nlohmann::json::object()}}}};
-      process["outputs"] = {
-          {"artifacts",
-           {{"title", "result files (DESIGN.md §4 result layout)"},
-            {"schema", {{"type", "array"}}}}}};
+      process["outputs"] = {{"artifacts",
+                             {{"title", "result files (DESIGN.md §4 result layout)"},
+                              {"schema", {{"type", "array"}}}}}};
       nlohmann::json stages = nlohmann::json::array();
       for (const auto& spec : api::PipelineStages()) {
         if (spec.testing_only && !config_.enable_test_stages) continue;
@@ -723,7 +749,7 @@ absl::StatusOr<Response> App::Route(Request& request) {
     auto items = scheduler_->List(tenant, status, paging->limit, paging->offset, &total);
     if (!items.ok()) return items.status();
     nlohmann::json list = PagedList(*items, total, *paging, "/jobs",
-                                    status ? "&status=" + EncodePath(*status) : "");
+                                    status ? "&status=" + api::EncodeUrlPath(*status) : "");
     list["jobs"] = list["items"];  // OGC API - Processes names the list "jobs"
     return JsonResponse(200, list);
   }
@@ -782,7 +808,8 @@ absl::StatusOr<Response> App::Route(Request& request) {
   if (n >= 4 && action == "artifacts") {
     if (m != "GET" && m != "HEAD") return MethodNotAllowed(m, path);
     auto name = PercentDecode(RestAfter(path, 2));
-    if (!name || name->empty()) return HttpError(400, "invalid-path", "malformed artifact name", "");
+    if (!name || name->empty())
+      return HttpError(400, "invalid-path", "malformed artifact name", "");
     auto blob = scheduler_->Artifact(tenant, job, *name);
     if (!blob.ok()) return blob.status();
     return ServeBlob(request, *blob, MediaType(*name), true);

@@ -46,17 +46,20 @@ TEST(Router, AuthMatrix) {
       {"POST", "/jobs/" + job + "/restart", &h.other(), 404},
   };
   for (const auto& c : cases) {
-    auto r = h.Call(c.method, c.target, c.method == "POST" ? "{\"worker\": \"x\"}" : "", {}, c.token);
+    auto r =
+        h.Call(c.method, c.target, c.method == "POST" ? "{\"worker\": \"x\"}" : "", {}, c.token);
     EXPECT_EQ(r.status, c.status) << c.method << " " << c.target << ": " << r.body;
     if (c.status >= 400) ExpectProblem(r, c.status, c.target);
   }
   // Another tenant's dataset is 404 too, and its jobs list is empty.
   std::string dataset = h.CreateDataset();
   ExpectProblem(h.Call("GET", "/v1/datasets/" + dataset, "", {}, &h.other()), 404, "dataset");
-  ExpectProblem(h.Call("PUT", "/v1/datasets/" + dataset + "/files/images/b.jpg", "x", {}, &h.other()),
-                404, "upload");
+  ExpectProblem(
+      h.Call("PUT", "/v1/datasets/" + dataset + "/files/images/b.jpg", "x", {}, &h.other()), 404,
+      "upload");
   EXPECT_EQ(h.Call("GET", "/jobs", "", {}, &h.other()).json()["total"], 0);
-  auto submit = h.Json("POST", "/processes/reconstruct/execution", {{"dataset", dataset}}, &h.other());
+  auto submit =
+      h.Json("POST", "/processes/reconstruct/execution", {{"dataset", dataset}}, &h.other());
   ExpectProblem(submit, 404, "submit on another tenant's dataset");
 }
 
@@ -181,11 +184,12 @@ TEST(Router, ArtifactsHaveRangeEtagMediaTypeAndCors) {
                    &h.worker())
                 .status,
             201);
-  ASSERT_EQ(h.Worker("POST", base + "/complete",
-                     {{"lease_id", task["lease_id"]},
-                      {"outputs", {{{"name", "model.glb"}, {"sha256", Sha256Hex(bytes)}, {"size", 10}}}}})
-                .status,
-            200);
+  ASSERT_EQ(
+      h.Worker("POST", base + "/complete",
+               {{"lease_id", task["lease_id"]},
+                {"outputs", {{{"name", "model.glb"}, {"sha256", Sha256Hex(bytes)}, {"size", 10}}}}})
+          .status,
+      200);
   std::string target = "/jobs/" + job + "/artifacts/model.glb";
   auto full = h.Call("GET", target);
   EXPECT_EQ(full.status, 200);
@@ -247,18 +251,31 @@ TEST(Router, RandomRequestsNeverBreakTheApp) {
   std::string kept = h.ReadyDataset();  // never a target: must come through untouched
   std::string dataset = h.CreateDataset();
   std::string job = h.Submit({{"stages", {"validate"}}});
-  std::vector<std::string> targets = {
-      "/v1/datasets", "/v1/datasets/" + dataset, "/v1/datasets/" + dataset + "/files/images/b.jpg",
-      "/v1/datasets/" + dataset + "/archive", "/v1/datasets/" + dataset + "/commit",
-      "/processes/reconstruct/execution", "/jobs/" + job, "/jobs/" + job + "/restart?from=",
-      "/jobs?limit=", "/v1/worker/lease", "/v1/worker/tasks/x/heartbeat",
-      "/jobs/" + job + "/artifacts/", "/v1/worker/tasks/x/outputs/a"};
+  std::vector<std::string> targets = {"/v1/datasets",
+                                      "/v1/datasets/" + dataset,
+                                      "/v1/datasets/" + dataset + "/files/images/b.jpg",
+                                      "/v1/datasets/" + dataset + "/archive",
+                                      "/v1/datasets/" + dataset + "/commit",
+                                      "/processes/reconstruct/execution",
+                                      "/jobs/" + job,
+                                      "/jobs/" + job + "/restart?from=",
+                                      "/jobs?limit=",
+                                      "/v1/worker/lease",
+                                      "/v1/worker/tasks/x/heartbeat",
+                                      "/jobs/" + job + "/artifacts/",
+                                      "/v1/worker/tasks/x/outputs/a"};
   std::vector<std::string> methods = {"GET", "POST", "PUT", "DELETE", "HEAD", "PATCH"};
-  std::vector<std::string> bodies = {"", "{}", "[]", "null", "{\"dataset\": 5}",
-                                     Harness::Block().dump(), "{\"worker\": [1]}",
-                                     "{\"lease_id\": {}}", std::string(3000, '{')};
-  std::vector<std::string> noise = {"%", "%00", "/..", "//", "\\", "?", "&offset=-5", "%2e%2e/",
-                                    "\xff\xfe", "x"};
+  std::vector<std::string> bodies = {"",
+                                     "{}",
+                                     "[]",
+                                     "null",
+                                     "{\"dataset\": 5}",
+                                     Harness::Block().dump(),
+                                     "{\"worker\": [1]}",
+                                     "{\"lease_id\": {}}",
+                                     std::string(3000, '{')};
+  std::vector<std::string> noise = {"%", "%00",        "/..",     "//",       "\\",
+                                    "?", "&offset=-5", "%2e%2e/", "\xff\xfe", "x"};
   uint32_t seed = 12345;
   auto next = [&] {
     seed = seed * 1664525u + 1013904223u;
@@ -270,7 +287,8 @@ TEST(Router, RandomRequestsNeverBreakTheApp) {
     std::string body = bodies[next() % bodies.size()];
     if (next() % 4 == 0 && !body.empty()) body[next() % body.size()] = static_cast<char>(next());
     std::map<std::string, std::string> headers;
-    if (next() % 5 == 0) headers["content-range"] = "bytes " + std::to_string(next() % 100) + "-3/9";
+    if (next() % 5 == 0)
+      headers["content-range"] = "bytes " + std::to_string(next() % 100) + "-3/9";
     const std::string* token = next() % 7 == 0 ? &h.worker() : &h.user();
     auto r = h.Call(methods[next() % methods.size()], target, body, headers, token);
     ASSERT_GE(r.status, 200) << target;

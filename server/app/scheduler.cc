@@ -5,6 +5,7 @@
 #include <mutex>
 #include <set>
 
+#include "api/http_client.h"
 #include "api/pipeline.h"
 #include "api/schemas.h"
 #include "server/app/common.h"
@@ -119,10 +120,10 @@ absl::StatusOr<nlohmann::json> Scheduler::Submit(const std::string& tenant,
         return HttpError(400, "unknown-stage", Cat("there is no stage '", name, "'"), field);
       }
       if (spec->testing_only && !options_.enable_test_stages) {
-        return HttpError(400, "unknown-stage",
-                         Cat("stage '", name,
-                             "' exists only when the server runs with --enable-test-stages"),
-                         field);
+        return HttpError(
+            400, "unknown-stage",
+            Cat("stage '", name, "' exists only when the server runs with --enable-test-stages"),
+            field);
       }
       wanted.insert(name);
     }
@@ -148,11 +149,11 @@ absl::StatusOr<nlohmann::json> Scheduler::Submit(const std::string& tenant,
       return HttpError(404, "not-found", Cat("no dataset '", dataset, "'"), "/dataset");
     }
     if (d.Text(0) != "ready") {
-      return HttpError(409, "dataset-not-ready",
-                       Cat("dataset '", dataset,
-                           "' is still uploading; commit it (POST /v1/datasets/", dataset,
-                           "/commit) before starting a job"),
-                       "/dataset");
+      return HttpError(
+          409, "dataset-not-ready",
+          Cat("dataset '", dataset, "' is still uploading; commit it (POST /v1/datasets/", dataset,
+              "/commit) before starting a job"),
+          "/dataset");
     }
     int64_t now = Now();
     c.Prepare(
@@ -219,8 +220,8 @@ void Scheduler::QueueReadyStages(Conn& c, const std::string& job, int64_t now) {
          "WHERE job_id = ? AND name = ?")
         .BindAll(count, job, name)
         .Run();
-    AddEvent(c, job, "state", Cat("stage ", name, " queued (", count, " task", count == 1 ? "" : "s", ")"),
-             now);
+    AddEvent(c, job, "state",
+             Cat("stage ", name, " queued (", count, " task", count == 1 ? "" : "s", ")"), now);
   }
 }
 
@@ -292,8 +293,8 @@ absl::StatusOr<nlohmann::json> Scheduler::RenderStatus(Conn& c, const std::strin
                 .BindAll(job);
   while (st.Step()) {
     std::string stage_status = st.Text(1);
-    double progress = stage_status == "successful" || stage_status == "skipped" ? 100.0
-                                                                                : st.Real(2) * 100;
+    double progress =
+        stage_status == "successful" || stage_status == "skipped" ? 100.0 : st.Real(2) * 100;
     stages.push_back({{"name", st.Text(0)},
                       {"status", stage_status},
                       {"progress", std::round(std::clamp(progress, 0.0, 100.0) * 10) / 10},
@@ -306,9 +307,13 @@ absl::StatusOr<nlohmann::json> Scheduler::RenderStatus(Conn& c, const std::strin
   std::string self = "/jobs/" + job;
   status["links"] = {
       {{"href", self}, {"rel", "self"}, {"type", "application/json"}, {"title", "job status"}},
-      {{"href", self + "/results"}, {"rel", "http://www.opengis.net/def/rel/ogc/1.0/results"},
-       {"type", "application/json"}, {"title", "results"}},
-      {{"href", self + "/events"}, {"rel", "monitor"}, {"type", "text/event-stream"},
+      {{"href", self + "/results"},
+       {"rel", "http://www.opengis.net/def/rel/ogc/1.0/results"},
+       {"type", "application/json"},
+       {"title", "results"}},
+      {{"href", self + "/events"},
+       {"rel", "monitor"},
+       {"type", "text/event-stream"},
        {"title", "status and log as Server-Sent Events"}},
       {{"href", self + "/log"}, {"rel", "log"}, {"type", "text/plain"}, {"title", "job log"}},
   };
@@ -365,7 +370,8 @@ absl::StatusOr<nlohmann::json> Scheduler::List(const std::string& tenant,
   if (status && !kStatuses.count(*status)) {
     return HttpError(400, "invalid-filter",
                      Cat("status must be one of accepted, running, successful, failed, "
-                         "dismissed; got '", *status, "'"),
+                         "dismissed; got '",
+                         *status, "'"),
                      "status");
   }
   nlohmann::json items = nlohmann::json::array();
@@ -398,8 +404,8 @@ absl::StatusOr<nlohmann::json> Scheduler::List(const std::string& tenant,
 absl::StatusOr<nlohmann::json> Scheduler::Cancel(const std::string& tenant,
                                                  const std::string& job) {
   absl::Status written = store_.Write([&](Conn& c) -> absl::Status {
-    auto s = c.Prepare("SELECT status FROM jobs WHERE id = ? AND tenant_id = ?")
-                 .BindAll(job, tenant);
+    auto s =
+        c.Prepare("SELECT status FROM jobs WHERE id = ? AND tenant_id = ?").BindAll(job, tenant);
     if (!s.Step()) return JobNotFound(job);
     std::string status = s.Text(0);
     if (IsTerminal(status)) return absl::OkStatus();  // nothing to cancel; answer its status
@@ -428,8 +434,7 @@ absl::StatusOr<nlohmann::json> Scheduler::Cancel(const std::string& tenant,
   return Status(tenant, job);
 }
 
-absl::StatusOr<nlohmann::json> Scheduler::Restart(const std::string& tenant,
-                                                  const std::string& job,
+absl::StatusOr<nlohmann::json> Scheduler::Restart(const std::string& tenant, const std::string& job,
                                                   const std::optional<std::string>& from_stage) {
   std::vector<std::filesystem::path> obsolete;
   absl::Status written = store_.Write([&](Conn& c) -> absl::Status {
@@ -446,13 +451,14 @@ absl::StatusOr<nlohmann::json> Scheduler::Restart(const std::string& tenant,
     }
     auto d = c.Prepare("SELECT status FROM datasets WHERE id = ?").BindAll(dataset);
     if (!d.Step()) {
-      return HttpError(409, "dataset-gone",
-                       Cat("dataset '", dataset, "' of this job was deleted"), "dataset");
+      return HttpError(409, "dataset-gone", Cat("dataset '", dataset, "' of this job was deleted"),
+                       "dataset");
     }
     std::vector<std::pair<std::string, int64_t>> stages;  // name, position
     {
-      auto st = c.Prepare("SELECT name, position, status FROM stages WHERE job_id = ? ORDER BY "
-                          "position")
+      auto st = c.Prepare(
+                     "SELECT name, position, status FROM stages WHERE job_id = ? ORDER BY "
+                     "position")
                     .BindAll(job);
       while (st.Step()) stages.emplace_back(st.Text(0), st.Int(1));
     }
@@ -476,7 +482,8 @@ absl::StatusOr<nlohmann::json> Scheduler::Restart(const std::string& tenant,
                        .BindAll(job, from_position);
     if (earlier.Step()) {
       return HttpError(409, "stage-not-successful",
-                       Cat("stage '", earlier.Text(0), "' did not succeed, so its artifacts "
+                       Cat("stage '", earlier.Text(0),
+                           "' did not succeed, so its artifacts "
                            "cannot be reused; restart from it instead"),
                        "from");
     }
@@ -528,7 +535,8 @@ absl::StatusOr<nlohmann::json> Scheduler::Restart(const std::string& tenant,
 namespace {
 std::string MediaTypeOf(const std::string& name) {
   auto ends = [&](std::string_view ext) {
-    return name.size() >= ext.size() && name.compare(name.size() - ext.size(), ext.size(), ext) == 0;
+    return name.size() >= ext.size() &&
+           name.compare(name.size() - ext.size(), ext.size(), ext) == 0;
   };
   if (ends(".glb")) return "model/gltf-binary";
   if (ends(".gltf")) return "model/gltf+json";
@@ -550,13 +558,13 @@ absl::StatusOr<nlohmann::json> Scheduler::Results(const std::string& tenant,
   nlohmann::json artifacts = nlohmann::json::array();
   absl::Status read = store_.Read([&](Conn& c) -> absl::Status {
     if (JobTenant(c, job) != tenant) return JobNotFound(job);
-    auto s = c.Prepare(
-                  "SELECT name, size, sha256, stage FROM artifacts WHERE job_id = ? ORDER BY name")
-                 .BindAll(job);
+    auto s =
+        c.Prepare("SELECT name, size, sha256, stage FROM artifacts WHERE job_id = ? ORDER BY name")
+            .BindAll(job);
     while (s.Step()) {
       std::string name = s.Text(0);
       artifacts.push_back({{"name", name},
-                           {"href", Cat("/jobs/", job, "/artifacts/", EncodePath(name))},
+                           {"href", Cat("/jobs/", job, "/artifacts/", api::EncodeUrlPath(name))},
                            {"type", MediaTypeOf(name)},
                            {"size", s.Int(1)},
                            {"sha256", s.Text(2)},
@@ -573,11 +581,11 @@ absl::StatusOr<BlobRef> Scheduler::Artifact(const std::string& tenant, const std
   BlobRef ref;
   absl::Status read = store_.Read([&](Conn& c) -> absl::Status {
     if (JobTenant(c, job) != tenant) return JobNotFound(job);
-    auto s = c.Prepare("SELECT blob_path, size, sha256 FROM artifacts WHERE job_id = ? AND name = ?")
-                 .BindAll(job, name);
+    auto s =
+        c.Prepare("SELECT blob_path, size, sha256 FROM artifacts WHERE job_id = ? AND name = ?")
+            .BindAll(job, name);
     if (!s.Step()) {
-      return HttpError(404, "not-found", Cat("job '", job, "' has no artifact '", name, "'"),
-                       name);
+      return HttpError(404, "not-found", Cat("job '", job, "' has no artifact '", name, "'"), name);
     }
     ref.path = s.Text(0);
     ref.size = s.Int(1);
@@ -589,8 +597,7 @@ absl::StatusOr<BlobRef> Scheduler::Artifact(const std::string& tenant, const std
 }
 
 absl::StatusOr<std::vector<LogLine>> Scheduler::LogSince(const std::string& tenant,
-                                                        const std::string& job,
-                                                        int64_t after_id) {
+                                                         const std::string& job, int64_t after_id) {
   std::vector<LogLine> lines;
   absl::Status read = store_.Read([&](Conn& c) -> absl::Status {
     if (JobTenant(c, job) != tenant) return JobNotFound(job);
@@ -599,9 +606,8 @@ absl::StatusOr<std::vector<LogLine>> Scheduler::LogSince(const std::string& tena
                   "BY id LIMIT 10000")
                  .BindAll(job, after_id);
     while (s.Step()) {
-      lines.push_back({s.Int(0), Cat(Rfc3339(s.Int(1)), s.Text(2) == "state" ? " [server] "
-                                                                               : " ",
-                                     s.Text(3))});
+      lines.push_back(
+          {s.Int(0), Cat(Rfc3339(s.Int(1)), s.Text(2) == "state" ? " [server] " : " ", s.Text(3))});
     }
     return absl::OkStatus();
   });
@@ -616,8 +622,7 @@ absl::StatusOr<std::optional<nlohmann::json>> Scheduler::Lease(const nlohmann::j
     return HttpError(400, "invalid-lease-request", "the body must be a JSON object", "");
   }
   if (!request.contains("worker") || !request["worker"].is_string()) {
-    return HttpError(400, "invalid-lease-request", "\"worker\" (host:pid) is required",
-                     "/worker");
+    return HttpError(400, "invalid-lease-request", "\"worker\" (host:pid) is required", "/worker");
   }
   std::string worker = request["worker"].get<std::string>();
   std::optional<std::set<std::string>> stage_filter;
@@ -676,14 +681,14 @@ absl::StatusOr<std::optional<nlohmann::json>> Scheduler::Lease(const nlohmann::j
         .BindAll(now, now, task.job)
         .Run();
     AddEvent(c, task.job, "state",
-             Cat("task ", task.stage, "#", task.index, " leased by ", worker, " (attempt ",
-                 attempt, ")"),
+             Cat("task ", task.stage, "#", task.index, " leased by ", worker, " (attempt ", attempt,
+                 ")"),
              now);
 
     std::string dataset, options_json;
     {
-      auto j = c.Prepare("SELECT dataset_id, options_json FROM jobs WHERE id = ?")
-                   .BindAll(task.job);
+      auto j =
+          c.Prepare("SELECT dataset_id, options_json FROM jobs WHERE id = ?").BindAll(task.job);
       if (j.Step()) {
         dataset = j.Text(0);
         options_json = j.Text(1);
@@ -699,7 +704,7 @@ absl::StatusOr<std::optional<nlohmann::json>> Scheduler::Lease(const nlohmann::j
       while (f.Step()) {
         std::string name = "dataset/" + f.Text(0);
         inputs.push_back({{"name", name},
-                          {"href", base + EncodePath(name)},
+                          {"href", base + api::EncodeUrlPath(name)},
                           {"sha256", f.Text(1)},
                           {"size", f.Int(2)}});
       }
@@ -710,7 +715,7 @@ absl::StatusOr<std::optional<nlohmann::json>> Scheduler::Lease(const nlohmann::j
       while (a.Step()) {
         std::string name = "artifacts/" + a.Text(0);
         inputs.push_back({{"name", name},
-                          {"href", base + EncodePath(name)},
+                          {"href", base + api::EncodeUrlPath(name)},
                           {"sha256", a.Text(1)},
                           {"size", a.Int(2)}});
       }
@@ -817,9 +822,9 @@ absl::StatusOr<BlobRef> Scheduler::Input(const std::string& task, const std::str
       return absl::OkStatus();
     }
     if (name.rfind("artifacts/", 0) == 0) {
-      auto s = c.Prepare(
-                    "SELECT blob_path, sha256, size FROM artifacts WHERE job_id = ? AND name = ?")
-                   .BindAll(row.job, name.substr(10));
+      auto s =
+          c.Prepare("SELECT blob_path, sha256, size FROM artifacts WHERE job_id = ? AND name = ?")
+              .BindAll(row.job, name.substr(10));
       if (!s.Step()) return HttpError(404, "not-found", Cat("no input '", name, "'"), name);
       ref.path = s.Text(0);
       ref.sha256 = s.Text(1);
@@ -1014,8 +1019,8 @@ void Scheduler::AttemptFailed(Conn& c, const std::string& task, const std::strin
       .Run();
   touched.push_back(row.job);
   if (retryable && row.attempt < options_.max_attempts) {
-    int64_t backoff_s =
-        std::min<int64_t>(int64_t{1} << std::min<int64_t>(row.attempt, 20), options_.backoff_cap_seconds);
+    int64_t backoff_s = std::min<int64_t>(int64_t{1} << std::min<int64_t>(row.attempt, 20),
+                                          options_.backoff_cap_seconds);
     c.Prepare(
          "UPDATE tasks SET status = 'queued', lease_id = NULL, lease_expires_ms = NULL, worker = "
          "NULL, not_before_ms = ?, message = ?, progress = 0 WHERE id = ?")
@@ -1028,8 +1033,7 @@ void Scheduler::AttemptFailed(Conn& c, const std::string& task, const std::strin
     RefreshProgress(c, row.job, now);
     return;
   }
-  c.Prepare(
-       "UPDATE tasks SET status = 'failed', lease_expires_ms = NULL, message = ? WHERE id = ?")
+  c.Prepare("UPDATE tasks SET status = 'failed', lease_expires_ms = NULL, message = ? WHERE id = ?")
       .BindAll(message, task)
       .Run();
   AddEvent(c, row.job, "state",
@@ -1072,9 +1076,9 @@ absl::Status Scheduler::ReapExpiredLeases() {
   int64_t now = Now();
   bool any = false;
   absl::Status read = store_.Read([&](Conn& c) {
-    auto s = c.Prepare(
-                  "SELECT 1 FROM tasks WHERE status = 'running' AND lease_expires_ms < ? LIMIT 1")
-                 .BindAll(now);
+    auto s =
+        c.Prepare("SELECT 1 FROM tasks WHERE status = 'running' AND lease_expires_ms < ? LIMIT 1")
+            .BindAll(now);
     any = s.Step();
     return absl::OkStatus();
   });
@@ -1089,8 +1093,8 @@ absl::Status Scheduler::ReapExpiredLeases() {
       while (s.Step()) expired.push_back(s.Text(0));
     }
     for (const auto& task : expired) {
-      AttemptFailed(c, task, "the lease expired (the worker stopped heartbeating)", true,
-                    "expired", now, touched);
+      AttemptFailed(c, task, "the lease expired (the worker stopped heartbeating)", true, "expired",
+                    now, touched);
     }
     return absl::OkStatus();
   });

@@ -27,7 +27,8 @@ void CompleteTask(Harness& h, const nlohmann::json& task, const std::string& out
 
 TEST(Scheduler, RunsStagesInDagOrderAndFansOut) {
   Harness h;
-  std::string job = h.Submit({{"stages", {"validate", "testing_sleep"}}, {"testing", {{"tasks", 3}}}});
+  std::string job =
+      h.Submit({{"stages", {"validate", "testing_sleep"}}, {"testing", {{"tasks", 3}}}});
   auto status = h.Status(job);
   EXPECT_EQ(status["status"], "accepted");
   EXPECT_EQ(status["stages"][0]["status"], "queued");
@@ -48,7 +49,8 @@ TEST(Scheduler, RunsStagesInDagOrderAndFansOut) {
     EXPECT_EQ(t["count"], 3);
     indexes.insert(t["index"].get<int>());
     bool has_artifact = false;
-    for (const auto& input : t["inputs"]) has_artifact |= input["name"] == "artifacts/validate.json";
+    for (const auto& input : t["inputs"])
+      has_artifact |= input["name"] == "artifacts/validate.json";
     EXPECT_TRUE(has_artifact) << t.dump();
     tasks.push_back(t);
   }
@@ -65,7 +67,8 @@ TEST(Scheduler, RunsStagesInDagOrderAndFansOut) {
 
 TEST(Scheduler, ProgressIsWeightedAndMovesWithinAStage) {
   Harness h;
-  std::string job = h.Submit({{"stages", {"validate", "testing_sleep"}}, {"testing", {{"tasks", 2}}}});
+  std::string job =
+      h.Submit({{"stages", {"validate", "testing_sleep"}}, {"testing", {{"tasks", 2}}}});
   auto validate = h.Lease();
   auto hb = h.Worker("POST", Path(validate, "heartbeat"),
                      {{"lease_id", validate["lease_id"]}, {"progress", 0.5}});
@@ -215,13 +218,14 @@ TEST(Scheduler, OutputsMustBeUploadedAsListed) {
   Harness h;
   h.Submit({{"stages", {"validate"}}});
   auto task = h.Lease();
-  auto missing = h.Worker("POST", Path(task, "complete"),
-                          {{"lease_id", task["lease_id"]},
-                           {"outputs", {{{"name", "validate.json"}, {"sha256", std::string(64, 'a')}}}}});
+  auto missing =
+      h.Worker("POST", Path(task, "complete"),
+               {{"lease_id", task["lease_id"]},
+                {"outputs", {{{"name", "validate.json"}, {"sha256", std::string(64, 'a')}}}}});
   EXPECT_EQ(missing.status, 422) << missing.body;
-  auto bad_sha = h.Call("PUT", Path(task, "outputs/validate.json"), "data",
-                        {{"x-lease-id", task["lease_id"]}, {"x-content-sha256", std::string(64, 'a')}},
-                        &h.worker());
+  auto bad_sha = h.Call(
+      "PUT", Path(task, "outputs/validate.json"), "data",
+      {{"x-lease-id", task["lease_id"]}, {"x-content-sha256", std::string(64, 'a')}}, &h.worker());
   EXPECT_EQ(bad_sha.status, 422);
   auto wrong_lease = h.Call("PUT", Path(task, "outputs/validate.json"), "data",
                             {{"x-lease-id", "nope"}}, &h.worker());

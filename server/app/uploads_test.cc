@@ -17,7 +17,8 @@ TEST(Uploads, ChunksResumeFromTheStoredOffset) {
   std::string id = h.CreateDataset();
   std::string a = Harness::ImageA();
   std::string target = "/v1/datasets/" + id + "/files/images/a.jpg";
-  auto first = h.Call("PUT", target, a.substr(0, 4000), {{"content-range", Range(0, 3999, a.size())}});
+  auto first =
+      h.Call("PUT", target, a.substr(0, 4000), {{"content-range", Range(0, 3999, a.size())}});
   ASSERT_EQ(first.status, 200) << first.body;
   EXPECT_EQ(first.json()["stored_bytes"], 4000);
   EXPECT_EQ(first.json()["complete"], false);
@@ -25,13 +26,17 @@ TEST(Uploads, ChunksResumeFromTheStoredOffset) {
   EXPECT_EQ(head.header("Upload-Offset"), "4000");
   EXPECT_EQ(head.header("X-Upload-Complete"), "false");
   // A chunk beyond the stored offset is refused, naming the offset.
-  auto gap = h.Call("PUT", target, a.substr(6000), {{"content-range", Range(6000, a.size() - 1, a.size())}});
+  auto gap = h.Call("PUT", target, a.substr(6000),
+                    {{"content-range", Range(6000, a.size() - 1, a.size())}});
   EXPECT_EQ(gap.status, 409);
   EXPECT_EQ(gap.json()["stored_bytes"], 4000);
   EXPECT_EQ(gap.json()["field"], "images/a.jpg");
   // The same chunk twice is harmless; an overlapping one skips what is stored.
-  EXPECT_EQ(h.Call("PUT", target, a.substr(0, 4000), {{"content-range", Range(0, 3999, a.size())}}).status, 200);
-  auto rest = h.Call("PUT", target, a.substr(2000), {{"content-range", Range(2000, a.size() - 1, a.size())}});
+  EXPECT_EQ(h.Call("PUT", target, a.substr(0, 4000), {{"content-range", Range(0, 3999, a.size())}})
+                .status,
+            200);
+  auto rest = h.Call("PUT", target, a.substr(2000),
+                     {{"content-range", Range(2000, a.size() - 1, a.size())}});
   ASSERT_EQ(rest.status, 200) << rest.body;
   EXPECT_EQ(rest.json()["complete"], true);
   EXPECT_EQ(rest.json()["sha256"], Sha256Hex(a));
@@ -55,7 +60,8 @@ TEST(Uploads, Sha256MismatchDiscardsTheStoredPart) {
   EXPECT_EQ(r.json()["field"], "images/a.jpg");
   EXPECT_EQ(h.Call("HEAD", target).header("Upload-Offset"), "0");
   // A header that disagrees with the manifest is refused before anything is stored.
-  auto header = h.Call("PUT", target, Harness::ImageA(), {{"x-content-sha256", std::string(64, 'f')}});
+  auto header =
+      h.Call("PUT", target, Harness::ImageA(), {{"x-content-sha256", std::string(64, 'f')}});
   EXPECT_EQ(header.status, 422);
   EXPECT_EQ(h.Call("PUT", target, Harness::ImageA()).status, 200);
 }
@@ -65,10 +71,12 @@ TEST(Uploads, HeaderShaIsVerifiedAndForgottenWhenWrong) {
   std::string id = h.CreateDataset();
   std::string target = "/v1/datasets/" + id + "/files/images/b.jpg";  // no sha in the manifest
   std::string b = Harness::ImageB();
-  auto chunk = h.Call("PUT", target, b.substr(0, 1000),
-                      {{"content-range", Range(0, 999, b.size())}, {"x-content-sha256", std::string(64, '0')}});
+  auto chunk = h.Call(
+      "PUT", target, b.substr(0, 1000),
+      {{"content-range", Range(0, 999, b.size())}, {"x-content-sha256", std::string(64, '0')}});
   ASSERT_EQ(chunk.status, 200);
-  auto last = h.Call("PUT", target, b.substr(1000), {{"content-range", Range(1000, b.size() - 1, b.size())}});
+  auto last = h.Call("PUT", target, b.substr(1000),
+                     {{"content-range", Range(1000, b.size() - 1, b.size())}});
   EXPECT_EQ(last.status, 422) << last.body;  // the announced hash was remembered
   auto fixed = h.Call("PUT", target, b, {{"x-content-sha256", Sha256Hex(b)}});
   EXPECT_EQ(fixed.status, 200) << fixed.body;
@@ -100,7 +108,8 @@ TEST(Uploads, InterruptedBodyKeepsWhatArrivedAndStartupTrustsTheFile) {
   again.sink.release();  // leaked on purpose: no Finish, no Abort, as after SIGKILL
   h.Reopen();
   EXPECT_EQ(h.Call("HEAD", head.target).header("Upload-Offset"), "5000");
-  auto rest = h.Call("PUT", head.target, a.substr(5000), {{"content-range", Range(5000, a.size() - 1, a.size())}});
+  auto rest = h.Call("PUT", head.target, a.substr(5000),
+                     {{"content-range", Range(5000, a.size() - 1, a.size())}});
   ASSERT_EQ(rest.status, 200) << rest.body;
   EXPECT_EQ(rest.json()["complete"], true);
 }
@@ -136,7 +145,8 @@ TEST(Uploads, CommitNamesMissingFilesAndDeleteRemovesEverything) {
   h.Call("PUT", "/v1/datasets/" + id + "/files/images/b.jpg", Harness::ImageB());
   ASSERT_EQ(h.Call("POST", "/v1/datasets/" + id + "/commit").json()["status"], "ready");
   // A committed dataset takes no more data, but a finished file's resend stays a no-op.
-  EXPECT_EQ(h.Call("PUT", "/v1/datasets/" + id + "/files/images/a.jpg", Harness::ImageA()).status, 200);
+  EXPECT_EQ(h.Call("PUT", "/v1/datasets/" + id + "/files/images/a.jpg", Harness::ImageA()).status,
+            200);
   auto manifest = h.Call("GET", "/v1/datasets/" + id + "/manifest");
   EXPECT_EQ(manifest.status, 200);
   EXPECT_EQ(nlohmann::json::parse(manifest.file_bytes())["name"], "test");

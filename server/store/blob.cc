@@ -20,35 +20,10 @@ absl::Status Errno(std::string_view what, const fs::path& path) {
 }
 }  // namespace
 
-Sha256Hasher::Sha256Hasher() : ctx_(EVP_MD_CTX_new()) {
-  EVP_DigestInit_ex(ctx_, EVP_sha256(), nullptr);
-}
-Sha256Hasher::~Sha256Hasher() { EVP_MD_CTX_free(ctx_); }
-void Sha256Hasher::Update(const void* data, size_t size) { EVP_DigestUpdate(ctx_, data, size); }
-std::string Sha256Hasher::Hex() {
-  unsigned char digest[EVP_MAX_MD_SIZE];
-  unsigned int length = 0;
-  EVP_DigestFinal_ex(ctx_, digest, &length);
-  static const char* kHex = "0123456789abcdef";
-  std::string out;
-  for (unsigned int i = 0; i < length; ++i) {
-    out.push_back(kHex[digest[i] >> 4]);
-    out.push_back(kHex[digest[i] & 15]);
-  }
-  EVP_DigestInit_ex(ctx_, EVP_sha256(), nullptr);
-  return out;
-}
-
-std::string Sha256Hex(std::string_view data) {
-  Sha256Hasher hasher;
-  hasher.Update(data.data(), data.size());
-  return hasher.Hex();
-}
-
 absl::StatusOr<std::string> Sha256OfFile(const fs::path& path, int64_t length) {
   int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
   if (fd < 0) return Errno("opening", path);
-  Sha256Hasher hasher;
+  Sha256 hasher;
   std::vector<char> buffer(1 << 20);
   int64_t left = length < 0 ? INT64_MAX : length;
   while (left > 0) {
@@ -64,15 +39,7 @@ absl::StatusOr<std::string> Sha256OfFile(const fs::path& path, int64_t length) {
     left -= n;
   }
   ::close(fd);
-  return hasher.Hex();
-}
-
-bool IsSha256Hex(std::string_view text) {
-  if (text.size() != 64) return false;
-  for (char c : text) {
-    if (!((c >= '0' && c <= '9') || (c >= 'a' && c <= 'f'))) return false;
-  }
-  return true;
+  return hasher.FinalHex();
 }
 
 std::string RandomHex(size_t bytes) {

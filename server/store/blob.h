@@ -20,27 +20,16 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "api/sha256.h"
 
 namespace citymesh::server {
 
-// Incremental SHA-256 (OpenSSL EVP); Hex() finishes it.
-class Sha256Hasher {
- public:
-  Sha256Hasher();
-  ~Sha256Hasher();
-  Sha256Hasher(const Sha256Hasher&) = delete;
-  Sha256Hasher& operator=(const Sha256Hasher&) = delete;
-  void Update(const void* data, size_t size);
-  std::string Hex();
-
- private:
-  EVP_MD_CTX* ctx_;
-};
-
-std::string Sha256Hex(std::string_view data);
+// SHA-256 is citymesh_api's (api/sha256.h); these keep the server's call sites short.
+using api::IsSha256Hex;
+using api::Sha256;
+using api::Sha256Hex;
 // Hashes the first `length` bytes of a file (all of it when length < 0).
 absl::StatusOr<std::string> Sha256OfFile(const std::filesystem::path& path, int64_t length = -1);
-bool IsSha256Hex(std::string_view text);
 
 // Random lower-case hex of 2*bytes characters (OpenSSL RAND_bytes).
 std::string RandomHex(size_t bytes);

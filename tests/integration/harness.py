@@ -429,8 +429,8 @@ def upload_file(client, dataset_id, rel, data, chunk=64 * 1024, resend_one=False
     return last
 
 
-def cut_upload_mid_chunk(url, token, dataset_id, rel, data, start, length):
-    """Sends a chunk's headers and only part of its body, then drops the connection."""
+def open_partial_chunk(url, token, dataset_id, rel, data, start, length):
+    """Sends a chunk's headers and only half of its body; returns the open socket."""
     parts = urllib.parse.urlparse(url)
     s = socket.create_connection((parts.hostname, parts.port), timeout=10)
     end = min(start + length, len(data))
@@ -440,6 +440,12 @@ def cut_upload_mid_chunk(url, token, dataset_id, rel, data, start, length):
             f"Content-Range: bytes {start}-{end - 1}/{len(data)}\r\n"
             f"Content-Length: {end - start}\r\n\r\n").encode()
     s.sendall(head + data[start:start + (end - start) // 2])
+    return s
+
+
+def cut_upload_mid_chunk(url, token, dataset_id, rel, data, start, length):
+    """Sends a chunk's headers and only part of its body, then drops the connection."""
+    s = open_partial_chunk(url, token, dataset_id, rel, data, start, length)
     time.sleep(0.1)
     s.close()
 

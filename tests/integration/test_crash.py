@@ -3,14 +3,12 @@ resume from the stored offset, the job completes, PRAGMA integrity_check is ok, 
 kill -9 of a worker mid-task: the lease expires and another worker finishes the job."""
 import os
 import shutil
-import socket
 import tempfile
 import time
 import unittest
-import urllib.parse
 
-from harness import (RECORDER, Client, Server, Worker, free_port, make_block, sha256_bytes,
-                     upload_file, wait_job)
+from harness import (RECORDER, Client, Server, Worker, free_port, make_block, open_partial_chunk,
+                     sha256_bytes, upload_file, wait_job)
 
 CONFIG = {"lease_seconds": 3, "max_attempts": 4}
 
@@ -23,19 +21,6 @@ def running_stage(client, job, stage):
         if s["name"] == stage and s["status"] == "running" and s["progress"] > 0:
             return True
     return False
-
-
-def open_partial_chunk(url, token, dataset_id, rel, data, start, length):
-    """Sends a chunk's headers and half of its body, and leaves the connection open."""
-    parts = urllib.parse.urlparse(url)
-    s = socket.create_connection((parts.hostname, parts.port), timeout=10)
-    end = min(start + length, len(data))
-    head = (f"PUT /v1/datasets/{dataset_id}/files/{rel} HTTP/1.1\r\n"
-            f"Host: {parts.hostname}:{parts.port}\r\nAuthorization: Bearer {token}\r\n"
-            f"Content-Range: bytes {start}-{end - 1}/{len(data)}\r\n"
-            f"Content-Length: {end - start}\r\n\r\n").encode()
-    s.sendall(head + data[start:start + (end - start) // 2])
-    return s
 
 
 def wait_for(predicate, timeout=60, what="condition"):

@@ -11,6 +11,7 @@
 #include <map>
 #include <mutex>
 
+#include "api/http_client.h"
 #include "api/sha256.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
@@ -367,9 +368,9 @@ TEST(TargetOfHref, AcceptsPathsAndAbsoluteUrls) {
   EXPECT_EQ(TargetOfHref("http://127.0.0.1:80/v1/x?y=1"), "/v1/x?y=1");
 }
 
-TEST(EncodePathSegments, KeepsSlashesEscapesTheRest) {
-  EXPECT_EQ(EncodePathSegments("sfm/cameras.txt"), "sfm/cameras.txt");
-  EXPECT_EQ(EncodePathSegments("a b/c?d"), "a%20b/c%3Fd");
+TEST(EncodeUrlPath, KeepsSlashesEscapesTheRest) {
+  EXPECT_EQ(api::EncodeUrlPath("sfm/cameras.txt"), "sfm/cameras.txt");
+  EXPECT_EQ(api::EncodeUrlPath("a b/c?d"), "a%20b/c%3Fd");
 }
 
 }  // namespace

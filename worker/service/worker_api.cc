@@ -1,12 +1,13 @@
 #include "worker/service/worker_api.h"
 
 #include "absl/strings/str_cat.h"
+#include "api/http_client.h"
 
 namespace citymesh::service {
 namespace {
 
 std::string TaskTarget(const core::Task& task, std::string_view what) {
-  return absl::StrCat("/v1/worker/tasks/", EncodePathSegments(task.id), "/",
+  return absl::StrCat("/v1/worker/tasks/", api::EncodeUrlPath(task.id), "/",
                       absl::string_view(what.data(), what.size()));
 }
 
@@ -40,21 +41,6 @@ absl::Status StatusOfAnswer(std::string_view call, const api::HttpResponse& resp
 bool IsTransient(const absl::Status& status) {
   return status.code() == absl::StatusCode::kUnavailable ||
          status.code() == absl::StatusCode::kDeadlineExceeded;
-}
-
-std::string EncodePathSegments(std::string_view name) {
-  static constexpr char kHex[] = "0123456789ABCDEF";
-  std::string out;
-  for (unsigned char c : name) {
-    if (std::isalnum(c) || c == '-' || c == '_' || c == '.' || c == '~' || c == '/') {
-      out.push_back(static_cast<char>(c));
-    } else {
-      out.push_back('%');
-      out.push_back(kHex[c >> 4]);
-      out.push_back(kHex[c & 15]);
-    }
-  }
-  return out;
 }
 
 HttpWorkerApi::HttpWorkerApi(std::string server_url, std::string token)
@@ -115,7 +101,7 @@ absl::Status HttpWorkerApi::Download(const core::Task& task, const core::TaskInp
 absl::Status HttpWorkerApi::Upload(const core::Task& task, const OutputFile& output,
                                    const std::filesystem::path& source) {
   absl::StatusOr<api::HttpResponse> response = client_.PutFile(
-      TaskTarget(task, absl::StrCat("outputs/", EncodePathSegments(output.name))), source, 0,
+      TaskTarget(task, absl::StrCat("outputs/", api::EncodeUrlPath(output.name))), source, 0,
       UINT64_MAX, {{"X-Lease-Id", task.lease_id}, {"X-Content-SHA256", output.sha256}});
   if (!response.ok()) return response.status();
   return StatusOfAnswer(absl::StrCat("upload ", output.name), *response);

@@ -64,9 +64,6 @@ class WorkerApi {
 // timeout, 5xx).
 bool IsTransient(const absl::Status& status);
 
-// Percent-encodes each segment of a '/'-separated name, keeping the slashes, for URL paths.
-std::string EncodePathSegments(std::string_view name);
-
 class HttpWorkerApi final : public WorkerApi {
  public:
   HttpWorkerApi(std::string server_url, std::string token);
