@@ -172,6 +172,17 @@ def quote_path(path):
 # ---------------------------------------------------------------------------------------------
 # Processes.
 
+def stop_process(proc):
+    """SIGTERM, then SIGKILL if the process has not ended within 15 s."""
+    if proc and proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
 class Server:
     """A citymesh-server on 127.0.0.1 with its own data directory."""
 
@@ -238,13 +249,7 @@ class Server:
         self.proc.wait()
 
     def stop(self):
-        if self.proc and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        stop_process(self.proc)
 
     def db_path(self):
         for name in ("citymesh.db", "citymesh.sqlite", "store.db"):
@@ -296,13 +301,7 @@ class Worker:
             self.proc.wait()
 
     def stop(self):
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        stop_process(self.proc)
 
     def log(self):
         try:
