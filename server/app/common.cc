@@ -66,6 +66,18 @@ nlohmann::json PagedList(nlohmann::json items, int64_t total, const Paging& pagi
           {"links", links}};
 }
 
+std::string ArtifactMediaType(std::string_view name) {
+  auto ends = [&](std::string_view ext) { return name.ends_with(ext); };
+  if (ends(".glb")) return "model/gltf-binary";
+  if (ends(".gltf")) return "model/gltf+json";
+  if (ends(".json")) return "application/json";
+  if (ends(".html")) return "text/html; charset=utf-8";
+  if (ends(".txt") || ends(".log") || ends(".obj") || ends(".mtl")) return "text/plain";
+  if (ends(".png")) return "image/png";
+  if (ends(".jpg") || ends(".jpeg")) return "image/jpeg";
+  return "application/octet-stream";  // .ply, .b3dm, .pnts, ... and anything unknown
+}
+
 absl::StatusOr<nlohmann::json> ParseJsonBody(const std::string& body) {
   // api::ParseJsonText also bounds the nesting depth, so "[[[[..." cannot overflow the stack of
   // the recursive code (validators, dump) that reads the document afterwards.

@@ -5,6 +5,7 @@
 #include <map>
 #include <optional>
 #include <string>
+#include <string_view>
 
 #include "absl/status/statusor.h"
 #include "nlohmann/json.hpp"
@@ -30,6 +31,10 @@ nlohmann::json PagedList(nlohmann::json items, int64_t total, const Paging& pagi
 
 // Parses a JSON request body; malformed → 400 naming the offset.
 absl::StatusOr<nlohmann::json> ParseJsonBody(const std::string& body);
+
+// Media type of an artifact by its extension: the Content-Type it is served with and the `type`
+// that /jobs/{id}/results lists for it (one function, so the two cannot disagree).
+std::string ArtifactMediaType(std::string_view name);
 
 // Percent-encodes everything but unreserved characters and '/'.
 

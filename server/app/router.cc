@@ -72,21 +72,6 @@ void AddCors(Response& response) {
                   "ETag, Content-Range, Content-Length, Accept-Ranges, Location, Upload-Offset");
 }
 
-std::string MediaType(const std::string& name) {
-  auto ends = [&](std::string_view ext) {
-    return name.size() >= ext.size() &&
-           name.compare(name.size() - ext.size(), ext.size(), ext) == 0;
-  };
-  if (ends(".glb")) return "model/gltf-binary";
-  if (ends(".gltf")) return "model/gltf+json";
-  if (ends(".json")) return "application/json";
-  if (ends(".html")) return "text/html; charset=utf-8";
-  if (ends(".txt") || ends(".log") || ends(".obj") || ends(".mtl")) return "text/plain";
-  if (ends(".png")) return "image/png";
-  if (ends(".jpg") || ends(".jpeg")) return "image/jpeg";
-  return "application/octet-stream";
-}
-
 // Server-Sent Events for one job: "status" whenever the job changes, "log" for new log lines.
 class JobEventStream : public EventStream {
  public:
@@ -812,7 +797,7 @@ absl::StatusOr<Response> App::Route(Request& request) {
       return HttpError(400, "invalid-path", "malformed artifact name", "");
     auto blob = scheduler_->Artifact(tenant, job, *name);
     if (!blob.ok()) return blob.status();
-    return ServeBlob(request, *blob, MediaType(*name), true);
+    return ServeBlob(request, *blob, ArtifactMediaType(*name), true);
   }
   return NoRoute(path);
 }

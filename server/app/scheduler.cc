@@ -532,27 +532,6 @@ absl::StatusOr<nlohmann::json> Scheduler::Restart(const std::string& tenant, con
 
 // ---- results ------------------------------------------------------------------------------------
 
-namespace {
-std::string MediaTypeOf(const std::string& name) {
-  auto ends = [&](std::string_view ext) {
-    return name.size() >= ext.size() &&
-           name.compare(name.size() - ext.size(), ext.size(), ext) == 0;
-  };
-  if (ends(".glb")) return "model/gltf-binary";
-  if (ends(".gltf")) return "model/gltf+json";
-  if (ends(".json")) return "application/json";
-  if (ends(".html")) return "text/html";
-  if (ends(".txt") || ends(".log")) return "text/plain";
-  if (ends(".obj") || ends(".mtl")) return "text/plain";
-  if (ends(".png")) return "image/png";
-  if (ends(".jpg") || ends(".jpeg")) return "image/jpeg";
-  if (ends(".b3dm") || ends(".i3dm") || ends(".pnts") || ends(".cmpt") || ends(".subtree")) {
-    return "application/octet-stream";
-  }
-  return "application/octet-stream";
-}
-}  // namespace
-
 absl::StatusOr<nlohmann::json> Scheduler::Results(const std::string& tenant,
                                                   const std::string& job) {
   nlohmann::json artifacts = nlohmann::json::array();
@@ -565,7 +544,7 @@ absl::StatusOr<nlohmann::json> Scheduler::Results(const std::string& tenant,
       std::string name = s.Text(0);
       artifacts.push_back({{"name", name},
                            {"href", Cat("/jobs/", job, "/artifacts/", api::EncodeUrlPath(name))},
-                           {"type", MediaTypeOf(name)},
+                           {"type", ArtifactMediaType(name)},
                            {"size", s.Int(1)},
                            {"sha256", s.Text(2)},
                            {"stage", s.Text(3)}});
