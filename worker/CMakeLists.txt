@@ -3,6 +3,7 @@ add_subdirectory(core)
 add_subdirectory(testing)
 add_subdirectory(validate)
 add_subdirectory(sfm)
+add_subdirectory(evaluate)
 add_subdirectory(stages)
 add_subdirectory(service)
 
