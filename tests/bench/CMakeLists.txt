@@ -1,0 +1,5 @@
+# Benchmark helpers (the benchmarks themselves are scripts run by `make bench`, tests/bench/run.sh).
+if(TARGET citymesh_evaluate AND TARGET citymesh_api)
+  add_citymesh_executable(citymesh-sfm-score
+    SOURCES sfm_score.cc DEPS citymesh_evaluate citymesh_api CLI11::CLI11)
+endif()
