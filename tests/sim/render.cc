@@ -2,6 +2,7 @@
 
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
 
 #include <algorithm>
 #include <cmath>
@@ -44,7 +45,12 @@ RTCScene MakeScene(RTCDevice device, const Scene& s, RTCBuildQuality quality) {
     rtcAttachGeometry(scene, g);
     rtcReleaseGeometry(g);
   }
-  rtcCommitScene(scene);
+  // The BVH is built by one thread so that it, and with it the hit chosen on a shared edge, is
+  // the same in every run (byte-identical output). Embree's builders run in the caller's TBB
+  // arena, so a one-thread arena limits the build alone; the device's `threads=1` would instead
+  // install a process-wide tbb::global_control and serialise the renderer's loops as well.
+  tbb::task_arena one_thread(1);
+  one_thread.execute([&] { rtcCommitScene(scene); });
   return scene;
 }
 
@@ -66,9 +72,9 @@ void FillRay(RTCRay& r, const Vec3& o, const Vec3& d, float tnear, float tfar) {
 }  // namespace
 
 Tracer::Tracer(const Scene& scene) : scene_(scene) {
-  // One build thread: Embree's BVH is then built the same way every run, and hits on shared
-  // edges resolve identically, which byte-identical output needs.
-  device_ = rtcNewDevice("threads=1");
+  // Default threading: the BVH builds are limited to one thread by MakeScene's arena, not here
+  // (see there).
+  device_ = rtcNewDevice(nullptr);
   if (!device_) throw std::runtime_error("cannot create Embree device");
   rtcSetDeviceErrorFunction(device_, EmbreeError, nullptr);
   static_ = MakeScene(device_, scene, RTC_BUILD_QUALITY_HIGH);

@@ -1,12 +1,18 @@
 #include "tests/sim/simulate.h"
 
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+#include <tbb/partitioner.h>
+
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <mutex>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -301,6 +307,9 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
   const auto t0 = std::chrono::steady_clock::now();
   const fs::path out(opt.out_dir);
   if (!opt.dry_run) fs::create_directories(out);
+  auto elapsed_s = [&] {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  };
   auto log = [&](const std::string& msg) {
     if (!opt.quiet) std::fprintf(stderr, "citymesh-simulate: %s\n", msg.c_str());
   };
@@ -316,7 +325,8 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
   for (Sensor& s : survey.sensors) s.k = Rounded(s.k);
   for (Shot& shot : survey.shots) shot.camera.k = survey.sensors[shot.sensor].k;
   log("scene: " + std::to_string(scene.faces.size()) + " triangles, " +
-      std::to_string(survey.shots.size()) + " images planned");
+      std::to_string(survey.shots.size()) + " images planned (" +
+      std::to_string(static_cast<int>(elapsed_s())) + " s)");
   if (opt.dry_run) {
     for (const Shot& shot : survey.shots) {
       ++sum.images;
@@ -373,61 +383,91 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
     looks[i] = CampaignLook(survey.stations[i].platform, survey.stations[i].time_s);
     looks[i].samples_per_pixel = opt.samples_per_pixel;
   }
+  // Images render in parallel (each one's rows in parallel too): encoding, hashing and writing
+  // an image then overlap with the tracing of others instead of idling the second core. Every
+  // random number depends on (seed, image, pixel / GCP), never on the thread, and the results
+  // are merged in image order below, so the output does not depend on the schedule.
+  struct ImageResult {
+    std::vector<Obs> gcp_obs;  // Obs::shot unused here: per GCP index
+    std::vector<int> gcp_index;
+    cv::Mat thumb;
+  };
+  std::vector<ImageResult> results(survey.shots.size());
+  std::atomic<int> done{0};
+  std::mutex log_mutex;
+  tbb::parallel_for(
+      tbb::blocked_range<size_t>(0, survey.shots.size(), 1),
+      [&](const tbb::blocked_range<size_t>& range) {
+        for (size_t i = range.begin(); i < range.end(); ++i) {
+          const Shot& shot = survey.shots[i];
+          const Station& st = survey.stations[shot.station];
+          const Sensor& sensor = survey.sensors[shot.sensor];
+          ImageResult& res = results[i];
+          DynamicSet set;
+          const double range_m = sensor.platform == Platform::kAerial ? 1e9 : 120.0;
+          AddMovingObjects(scene, st.time_s, shot.camera.pose.center, 2.0, range_m, opt.seed, &set);
+          AddRigBody(st, &set);
+          const Tracer::Dynamic dyn(tracer, set);
+          const RenderOutput r = RenderImage(tracer, dyn, shot.camera, looks[shot.station],
+                                             sensor.vignetting, opt.seed, i);
+          std::vector<uchar> jpg;
+          cv::imencode(".jpg", r.image, jpg, jpeg_params);
+          WriteFile(out / shot.file, jpg.data(), jpg.size());
+          sha[i] = Sha256Hex(jpg.data(), jpg.size());
+          std::vector<uchar> png;
+          cv::imencode(".png", r.moving, png);
+          WriteFile(out / "truth" / "moving" / (Stem(shot.file) + ".png"), png.data(), png.size());
+          if (opt.contact_sheet && sheet_shot.count(shot.sensor) &&
+              sheet_shot.at(shot.sensor) == static_cast<int>(i)) {
+            cv::resize(r.image, res.thumb, cv::Size(240, 240 * r.image.rows / r.image.cols), 0, 0,
+                       cv::INTER_AREA);
+          }
+          // GCP observations: the target centre is measurable when it is in the image,
+          // unmasked, unoccluded, seen at a reasonable angle and at least a few pixels large.
+          for (size_t g = 0; g < scene.gcps.size(); ++g) {
+            const Gcp& gcp = scene.gcps[g];
+            const Vec3 c = gcp.center + gcp.normal * 0.004;
+            const auto uv = shot.camera.Project(c);
+            if (!uv || !shot.camera.InImage(*uv, 2.0)) continue;
+            const Vec3 to = c - shot.camera.pose.center;
+            const double dist = to.norm();
+            if (-gcp.normal.dot(to / dist) < 0.25) continue;
+            if (gcp.size_m * shot.camera.k.MeanFocal() / shot.camera.Depth(c) < 5.0) continue;
+            const Hit h = tracer.Intersect(shot.camera.pose.center, to / dist, 0.f,
+                                           static_cast<float>(dist - 0.02), &dyn);
+            if (h.valid) continue;
+            const int px = static_cast<int>(uv->x()), py = static_cast<int>(uv->y());
+            if (masks[shot.sensor].at<uint8_t>(py, px) == 0 || r.moving.at<uint8_t>(py, px))
+              continue;
+            Rng rng(opt.seed, Stream::kGcp, g, i);
+            res.gcp_index.push_back(static_cast<int>(g));
+            res.gcp_obs.push_back({static_cast<int>(i), uv->x() + rng.Normal(opt.gcp_pixel_sigma),
+                                   uv->y() + rng.Normal(opt.gcp_pixel_sigma)});
+          }
+          const int n = ++done;
+          if (n % 20 == 0 || n == static_cast<int>(survey.shots.size())) {
+            const std::lock_guard<std::mutex> lock(log_mutex);
+            log("rendered " + std::to_string(n) + "/" + std::to_string(survey.shots.size()) + " (" +
+                std::to_string(static_cast<int>(elapsed_s())) + " s)");
+          }
+        }
+      },
+      tbb::simple_partitioner());
   for (size_t i = 0; i < survey.shots.size(); ++i) {
-    const Shot& shot = survey.shots[i];
-    const Station& st = survey.stations[shot.station];
-    const Sensor& sensor = survey.sensors[shot.sensor];
-    DynamicSet set;
-    const double range = sensor.platform == Platform::kAerial ? 1e9 : 120.0;
-    AddMovingObjects(scene, st.time_s, shot.camera.pose.center, 2.0, range, opt.seed, &set);
-    AddRigBody(st, &set);
-    const Tracer::Dynamic dyn(tracer, set);
-    const RenderOutput r =
-        RenderImage(tracer, dyn, shot.camera, looks[shot.station], sensor.vignetting, opt.seed, i);
-    std::vector<uchar> jpg;
-    cv::imencode(".jpg", r.image, jpg, jpeg_params);
-    WriteFile(out / shot.file, jpg.data(), jpg.size());
-    sha[i] = Sha256Hex(jpg.data(), jpg.size());
-    std::vector<uchar> png;
-    cv::imencode(".png", r.moving, png);
-    WriteFile(out / "truth" / "moving" / (Stem(shot.file) + ".png"), png.data(), png.size());
-    if (opt.contact_sheet && sheet_shot.count(shot.sensor) &&
-        sheet_shot[shot.sensor] == static_cast<int>(i)) {
-      cv::Mat t;
-      cv::resize(r.image, t, cv::Size(240, 240 * r.image.rows / r.image.cols), 0, 0,
-                 cv::INTER_AREA);
-      thumbs[shot.sensor] = t;
-    }
-    // GCP observations: the target centre is measurable when it is in the image, unmasked,
-    // unoccluded, seen at a reasonable angle and at least a few pixels large.
-    for (size_t g = 0; g < scene.gcps.size(); ++g) {
-      const Gcp& gcp = scene.gcps[g];
-      const Vec3 c = gcp.center + gcp.normal * 0.004;
-      const auto uv = shot.camera.Project(c);
-      if (!uv || !shot.camera.InImage(*uv, 2.0)) continue;
-      const Vec3 to = c - shot.camera.pose.center;
-      const double dist = to.norm();
-      if (-gcp.normal.dot(to / dist) < 0.25) continue;
-      if (gcp.size_m * shot.camera.k.MeanFocal() / shot.camera.Depth(c) < 5.0) continue;
-      const Hit h = tracer.Intersect(shot.camera.pose.center, to / dist, 0.f,
-                                     static_cast<float>(dist - 0.02), &dyn);
-      if (h.valid) continue;
-      const int px = static_cast<int>(uv->x()), py = static_cast<int>(uv->y());
-      if (masks[shot.sensor].at<uint8_t>(py, px) == 0 || r.moving.at<uint8_t>(py, px)) continue;
-      Rng rng(opt.seed, Stream::kGcp, g, i);
-      gcp_obs[g].push_back({static_cast<int>(i), uv->x() + rng.Normal(opt.gcp_pixel_sigma),
-                            uv->y() + rng.Normal(opt.gcp_pixel_sigma)});
+    const ImageResult& res = results[i];
+    for (size_t k = 0; k < res.gcp_obs.size(); ++k) {
+      gcp_obs[res.gcp_index[k]].push_back(res.gcp_obs[k]);
       ++sum.gcp_observations;
     }
+    if (!res.thumb.empty()) thumbs[survey.shots[i].sensor] = res.thumb;
+    const Platform p = survey.sensors[survey.shots[i].sensor].platform;
     ++sum.images;
-    if (sensor.platform == Platform::kAerial) ++sum.aerial;
-    if (sensor.platform == Platform::kMms) ++sum.mms;
-    if (sensor.platform == Platform::kBackpack) ++sum.backpack;
-    if ((i + 1) % 20 == 0 || i + 1 == survey.shots.size())
-      log("rendered " + std::to_string(i + 1) + "/" + std::to_string(survey.shots.size()));
+    ++(p == Platform::kAerial ? sum.aerial : p == Platform::kMms ? sum.mms : sum.backpack);
   }
 
   const std::vector<LidarPoint> lidar = ScanReference(survey, tracer, preset.lidar, opt.seed);
+  log("reference LiDAR: " + std::to_string(lidar.size()) + " points (" +
+      std::to_string(static_cast<int>(elapsed_s())) + " s)");
   WriteLidarPly(out / "reference" / "lidar.ply", lidar, scene.origin);
   sum.lidar_points = lidar.size();
   sum.gcps = static_cast<int>(scene.gcps.size());
