@@ -4,7 +4,10 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <condition_variable>
 #include <map>
+#include <mutex>
+#include <thread>
 
 #include "absl/strings/numbers.h"
 #include "api/block.h"
@@ -53,6 +56,72 @@ absl::StatusOr<ContentRange> ParseContentRange(const std::string& header) {
   }
   return range;
 }
+
+// SHA-256 on a helper thread, so a large chunk is hashed while the calling thread writes the
+// same bytes to disk (hashing costs about as much CPU as the pwrite; serially they halve the
+// upload rate). Fork-join per chunk: Begin() hands the bytes over, Wait() returns once they are
+// hashed, so the caller's buffer is never read after Write returns and no bytes are copied.
+// The thread is started on the first chunk and lives as long as the upload.
+class ParallelSha256 {
+ public:
+  ParallelSha256() = default;
+  ~ParallelSha256() {
+    if (!thread_.joinable()) return;
+    {
+      std::lock_guard lock(mutex_);
+      quit_ = true;
+    }
+    cv_.notify_all();
+    thread_.join();
+  }
+  ParallelSha256(const ParallelSha256&) = delete;
+  ParallelSha256& operator=(const ParallelSha256&) = delete;
+
+  void Begin(const char* data, size_t size) {
+    if (!thread_.joinable()) thread_ = std::thread([this] { Run(); });
+    {
+      std::lock_guard lock(mutex_);
+      data_ = data;
+      size_ = size;
+      busy_ = true;
+    }
+    cv_.notify_all();
+  }
+
+  void Wait() {
+    std::unique_lock lock(mutex_);
+    cv_.wait(lock, [&] { return !busy_; });
+  }
+
+  // Only between Wait() and the next Begin().
+  Sha256& hasher() { return hasher_; }
+
+ private:
+  void Run() {
+    std::unique_lock lock(mutex_);
+    while (true) {
+      cv_.wait(lock, [&] { return busy_ || quit_; });
+      if (busy_) {
+        lock.unlock();
+        hasher_.Update(data_, size_);
+        lock.lock();
+        busy_ = false;
+        cv_.notify_all();
+      } else {
+        return;
+      }
+    }
+  }
+
+  Sha256 hasher_;
+  std::mutex mutex_;
+  std::condition_variable cv_;
+  const char* data_ = nullptr;
+  size_t size_ = 0;
+  bool busy_ = false;
+  bool quit_ = false;
+  std::thread thread_;
+};
 
 absl::Status FsyncFd(int fd, const fs::path& path) {
   if (::fdatasync(fd) != 0) return absl::InternalError(Cat("fdatasync ", path.string()));
@@ -408,17 +477,18 @@ class FileUploadSink : public BodySink {
           Cat("the file exceeds the per-file limit of ", owner_.limits_.max_file_bytes, " bytes"),
           path_);
     }
-    if (hash_from_start) hasher_.Update(data, size);
-    size_t done = 0;
-    while (done < size) {
-      ssize_t n = ::pwrite(fd, data + done, size - done, stored + written_);
-      if (n < 0) {
-        if (errno == EINTR) continue;
-        return absl::InternalError(Cat("writing ", path_, ": ", std::strerror(errno)));
-      }
-      done += n;
-      written_ += n;
+    // Small pieces are not worth a thread hand-over.
+    constexpr size_t kParallelHashMinBytes = 128 << 10;
+    bool parallel = hash_from_start && size >= kParallelHashMinBytes;
+    if (parallel) {
+      hasher_.Begin(data, size);
+    } else if (hash_from_start) {
+      hasher_.hasher().Update(data, size);
     }
+    absl::Status written = WriteAll(data, size);
+    if (parallel) hasher_.Wait();
+    if (!written.ok()) return written;
+    StartWriteback();
     return absl::OkStatus();
   }
 
@@ -459,6 +529,46 @@ class FileUploadSink : public BodySink {
  private:
   fs::path PartPath() const { return owner_.layout_.DatasetPart(id_, path_); }
 
+  absl::Status WriteAll(const char* data, size_t size) {
+    size_t done = 0;
+    while (done < size) {
+      ssize_t n = ::pwrite(fd, data + done, size - done, stored + written_);
+      if (n < 0) {
+        if (errno == EINTR) continue;
+        return absl::InternalError(Cat("writing ", path_, ": ", std::strerror(errno)));
+      }
+      done += n;
+      written_ += n;
+    }
+    return absl::OkStatus();
+  }
+
+  // Streams the received bytes to disk while the body is still arriving, instead of leaving
+  // the whole file dirty for the fdatasync before the database row commits (which took about a
+  // third of a 512 MiB upload). Every kWritebackStepBytes: start writeback of the newest step
+  // (no wait), then wait for the step before it, which had a whole step's receive time to
+  // finish, and drop its pages from the page cache: an upload then holds at most two steps of
+  // dirty pages and does not push other data out of the cache. Durability is unchanged:
+  // sync_file_range writes no metadata, so nothing counts as stored before the fdatasync.
+  void StartWriteback() {
+    constexpr int64_t kWritebackStepBytes = int64_t{8} << 20;
+    if (writeback_from_ < 0) writeback_from_ = settled_to_ = stored;
+    int64_t end = stored + written_;
+    if (end - writeback_from_ < kWritebackStepBytes) return;
+    // Both are hints: if one fails, the fdatasync still writes everything.
+    ::sync_file_range(fd, writeback_from_, end - writeback_from_, SYNC_FILE_RANGE_WRITE);
+    if (writeback_from_ > settled_to_) {
+      int64_t length = writeback_from_ - settled_to_;
+      if (::sync_file_range(fd, settled_to_, length,
+                            SYNC_FILE_RANGE_WAIT_BEFORE | SYNC_FILE_RANGE_WRITE |
+                                SYNC_FILE_RANGE_WAIT_AFTER) == 0) {
+        ::posix_fadvise(fd, settled_to_, length, POSIX_FADV_DONTNEED);
+      }
+      settled_to_ = writeback_from_;
+    }
+    writeback_from_ = end;
+  }
+
   // Makes the received bytes durable, then records their length.
   absl::Status Persist() {
     if (fd < 0) return absl::OkStatus();
@@ -477,7 +587,7 @@ class FileUploadSink : public BodySink {
     if (absl::Status synced = FsyncFd(fd, PartPath()); !synced.ok()) return ProblemResponse(synced);
     std::string sha;
     if (hash_from_start) {
-      sha = hasher_.FinalHex();
+      sha = hasher_.hasher().FinalHex();
     } else {
       auto hashed = Sha256OfFile(PartPath(), size);
       if (!hashed.ok()) return ProblemResponse(hashed.status());
@@ -542,7 +652,9 @@ class FileUploadSink : public BodySink {
   std::string id_, path_, lock_key_;
   int64_t written_ = 0;
   int64_t received_ = 0;
-  Sha256 hasher_;
+  int64_t writeback_from_ = -1;  // file offset up to which writeback was started
+  int64_t settled_to_ = -1;      // file offset up to which writeback has finished
+  ParallelSha256 hasher_;
   bool ended_ = false;
   bool released_ = false;
 };

@@ -114,6 +114,69 @@ TEST(Uploads, InterruptedBodyKeepsWhatArrivedAndStartupTrustsTheFile) {
   EXPECT_EQ(rest.json()["complete"], true);
 }
 
+// Pieces of 1 MiB and more are hashed on a helper thread while they are written, and every
+// 8 MiB writeback is started and the pages dropped: the stored bytes and the sha256 must be
+// exactly those of a serial upload, for whole files, resumed ones and wrong hashes alike.
+TEST(Uploads, LargePiecesAreHashedAndStoredExactly) {
+  Harness h;
+  std::string id = h.CreateDataset();
+  std::string big(int64_t{21} << 20, '\0');
+  uint32_t state = 12345;
+  for (char& c : big) {
+    state = state * 1664525u + 1013904223u;
+    c = static_cast<char>(state >> 24);
+  }
+  std::string target = "/v1/datasets/" + id + "/files/images/b.jpg";
+  auto put = [&](size_t start, size_t end, const std::string& sha) {
+    Request head;
+    head.method = "PUT";
+    head.target = target;
+    head.headers = {{"authorization", "Bearer " + h.user()},
+                    {"content-range", Range(start, end - 1, big.size())},
+                    {"x-content-sha256", sha}};
+    head.content_length = end - start;
+    auto opened = h.app().OpenSink(head);
+    EXPECT_NE(opened.sink, nullptr) << opened.response.body;
+    if (opened.sink == nullptr) return opened.response;
+    // Uneven pieces: large ones (parallel hash) and small ones (inline) mixed.
+    size_t offset = start;
+    for (size_t i = 0; offset < end; ++i) {
+      size_t piece = std::min(end - offset, i % 3 == 2 ? size_t{1000} : (size_t{1} << 20) + 17);
+      EXPECT_TRUE(opened.sink->Write(big.data() + offset, piece).ok());
+      offset += piece;
+    }
+    return opened.sink->Finish();
+  };
+  // A wrong hash discards the part even after a large, parallel-hashed body.
+  auto wrong = put(0, big.size(), std::string(64, '0'));
+  EXPECT_EQ(wrong.status, 422) << wrong.body;
+  EXPECT_EQ(h.Call("HEAD", target).header("Upload-Offset"), "0");
+
+  std::string sha = Sha256Hex(big);
+  size_t cut = (size_t{9} << 20) + 333;
+  auto first = put(0, cut, sha);
+  ASSERT_EQ(first.status, 200) << first.body;
+  EXPECT_EQ(h.Call("HEAD", target).header("Upload-Offset"), std::to_string(cut));
+  auto rest = put(cut, big.size(), sha);  // resumed: hashed from the file at the end
+  ASSERT_EQ(rest.status, 200) << rest.body;
+  auto json = nlohmann::json::parse(rest.body);
+  EXPECT_EQ(json["complete"], true);
+  EXPECT_EQ(json["sha256"], sha);
+  auto stored = ReadFileToString(h.dir() / "datasets" / id / "files" / "images" / "b.jpg");
+  ASSERT_TRUE(stored.ok());
+  EXPECT_TRUE(*stored == big);
+
+  // The whole file in one request: the hash is computed while the body is written.
+  std::string id2 = h.CreateDataset();
+  target = "/v1/datasets/" + id2 + "/files/images/b.jpg";
+  auto whole = put(0, big.size(), sha);
+  ASSERT_EQ(whole.status, 200) << whole.body;
+  EXPECT_EQ(nlohmann::json::parse(whole.body)["sha256"], sha);
+  stored = ReadFileToString(h.dir() / "datasets" / id2 / "files" / "images" / "b.jpg");
+  ASSERT_TRUE(stored.ok());
+  EXPECT_TRUE(*stored == big);
+}
+
 TEST(Uploads, RefusesUnknownAndHostilePaths) {
   Harness h;
   std::string id = h.CreateDataset();

@@ -9,6 +9,7 @@
 #include <boost/beast/http.hpp>
 #include <limits>
 #include <optional>
+#include <utility>
 
 #include "absl/strings/ascii.h"
 #include "server/store/strings.h"
@@ -52,6 +53,9 @@ class Session : public std::enable_shared_from_this<Session> {
     parser_->body_limit(std::numeric_limits<std::uint64_t>::max());
     request_ = Request();
     sink_.reset();
+    // Per request: a keep-alive connection's earlier bodies do not count against this one's limit.
+    body_bytes_ = 0;
+    raw_body_ = false;
     stream_.expires_after(requests_served_ == 0 ? shared_.options.header_timeout
                                                 : shared_.options.idle_timeout);
     http::async_read_header(stream_, buffer_, *parser_,
@@ -127,9 +131,74 @@ class Session : public std::enable_shared_from_this<Session> {
         }
         self->sink_ = std::move(opened->sink);
         self->chunk_.resize(self->shared_.options.body_chunk_bytes);
+        if (self->request_.content_length && !self->parser_->chunked()) {
+          return self->StartRawBody();
+        }
         self->ReadBodyPiece();
       });
     });
+  }
+
+  // ---- streamed body of known length ----------------------------------------------------------
+  // A Content-Length body for a sink is read straight from the socket into chunk_, in reads as
+  // large as the socket has ready: through Beast's parser every byte would be read into buffer_
+  // (at most 64 KiB per read) and copied again into chunk_, which costs a tenth of the upload
+  // rate. Chunked bodies still go through the parser.
+  void StartRawBody() {
+    raw_body_ = true;
+    raw_left_ = *request_.content_length;
+    raw_filled_ = 0;
+    // Body bytes that arrived together with the head.
+    size_t early = static_cast<size_t>(std::min<uint64_t>(buffer_.size(), raw_left_));
+    if (early > 0) {
+      raw_left_ -= early;
+      bool ok = DeliverRaw(static_cast<const char*>(buffer_.data().data()), early);
+      buffer_.consume(early);
+      if (!ok) return;
+    }
+    ReadRawPiece();
+  }
+
+  void ReadRawPiece() {
+    if (raw_left_ == 0) {
+      raw_body_ = false;
+      return BodyDone();
+    }
+    size_t want = static_cast<size_t>(std::min<uint64_t>(raw_left_, chunk_.size() - raw_filled_));
+    stream_.expires_after(shared_.options.body_timeout);
+    stream_.async_read_some(net::buffer(chunk_.data() + raw_filled_, want),
+                            beast::bind_front_handler(&Session::OnRawPiece, shared_from_this()));
+  }
+
+  void OnRawPiece(beast::error_code ec, size_t bytes) {
+    raw_filled_ += bytes;
+    raw_left_ -= bytes;
+    if (ec) {
+      // The client went away mid-body: keep what arrived (as OnBodyPiece does), then close.
+      size_t arrived = std::exchange(raw_filled_, 0);
+      if (arrived > 0 && sink_ != nullptr && !discarding_) {
+        body_bytes_ += arrived;
+        sink_->Write(chunk_.data(), arrived).IgnoreError();
+      }
+      return Close();
+    }
+    if (raw_filled_ == chunk_.size() || raw_left_ == 0) {
+      if (!DeliverRaw(chunk_.data(), std::exchange(raw_filled_, 0))) return;
+    }
+    ReadRawPiece();
+  }
+
+  // Hands body bytes to the sink (or drops them after a refusal). False: the session has moved
+  // on to answering.
+  bool DeliverRaw(const char* data, size_t size) {
+    if (discarding_ || sink_ == nullptr) return true;
+    body_bytes_ += size;
+    absl::Status written = sink_->Write(data, size);
+    if (written.ok()) return true;
+    auto sink = std::shared_ptr<BodySink>(std::move(sink_));
+    net::post(shared_.blocking, [sink] { sink->Abort(); });
+    SendRefusal(ProblemResponse(written));
+    return false;
   }
 
   // ---- request body ----------------------------------------------------------------------------
@@ -221,6 +290,17 @@ class Session : public std::enable_shared_from_this<Session> {
     uint64_t left = request_.content_length ? *request_.content_length - std::min(
                                                   *request_.content_length, body_bytes_)
                                             : kMaxDiscard + 1;
+    if (raw_body_) {
+      // The parser never saw this body: drop the rest of it raw.
+      if (raw_left_ + raw_filled_ <= kMaxDiscard) {
+        discarding_ = true;
+        refusal_ = std::move(response);
+        ReadRawPiece();
+        return;
+      }
+      raw_body_ = false;
+      return SendFinal(std::move(response), /*close=*/true);
+    }
     if (parser_->is_done()) return Send(std::move(response));
     if (left <= kMaxDiscard) {
       discarding_ = true;
@@ -429,6 +509,9 @@ class Session : public std::enable_shared_from_this<Session> {
   Clock::time_point started_ = Clock::now();
   std::vector<char> chunk_;
   std::unique_ptr<BodySink> sink_;
+  bool raw_body_ = false;  // the body is read without the parser (StartRawBody)
+  uint64_t raw_left_ = 0;  // body bytes not yet read from the socket
+  size_t raw_filled_ = 0;  // bytes in chunk_ not yet given to the sink
   bool discarding_ = false;
   Response refusal_;
   int file_fd_ = -1;

@@ -8,6 +8,7 @@ import hashlib
 import json
 import os
 import re
+import resource
 import shutil
 import subprocess
 import sys
@@ -18,6 +19,17 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "integration"))
 from harness import Client, Server, Worker, make_block, upload_file  # noqa: E402
 
 UPLOAD_MIB = int(os.environ.get("CITYMESH_BENCH_UPLOAD_MIB", "512"))
+
+
+CURL_VERSION = subprocess.run(["curl", "--version"], capture_output=True,
+                              text=True).stdout.split("\n")[0].split(" (")[0]
+
+
+def process_cpu_seconds(pid):
+    """User + system CPU time of a process (all its threads) so far."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def plain_write_seconds(src, dst):
@@ -51,6 +63,10 @@ def bench_upload(server, token, workdir):
     os.unlink(os.path.join(workdir, "warm.bin"))
     baseline = plain_write_seconds(src, os.path.join(workdir, "copy.bin"))
     os.unlink(os.path.join(workdir, "copy.bin"))
+    # The client is curl (C, libcurl), not Python: its CPU time is reported so a reader can see
+    # the ratio measures the server, not the client.
+    client_before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    server_cpu_before = process_cpu_seconds(server.proc.pid)
     start = time.perf_counter()
     out = subprocess.run(
         ["curl", "-sS", "-o", "/dev/null", "-w", "%{http_code}", "-T", src,
@@ -59,8 +75,16 @@ def bench_upload(server, token, workdir):
          f"{server.url}/v1/datasets/{ds}/files/reference/big.ply"],
         capture_output=True, text=True)
     upload = time.perf_counter() - start
+    server_cpu = process_cpu_seconds(server.proc.pid) - server_cpu_before
+    client_after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    client_cpu = (client_after.ru_utime - client_before.ru_utime
+                  + client_after.ru_stime - client_before.ru_stime)
     ok = out.stdout.strip() in ("200", "201")
     return {"bench": "upload_loopback", "mib": UPLOAD_MIB, "http_status": out.stdout.strip(),
+            "client": CURL_VERSION + " -T (one PUT, Content-Length, X-Content-SHA256)",
+            "baseline": "python write 8 MiB blocks + fsync, same bytes, same filesystem",
+            "upload_s": round(upload, 3), "plain_write_s": round(baseline, 3),
+            "server_cpu_s": round(server_cpu, 2), "client_cpu_s": round(client_cpu, 2),
             "upload_mib_s": round(UPLOAD_MIB / upload, 1),
             "plain_write_mib_s": round(UPLOAD_MIB / baseline, 1),
             "ratio": round(baseline / upload, 3) if ok else 0.0, "goal_ratio": 0.7}
