@@ -8,6 +8,7 @@
 #include <map>
 #include <mutex>
 #include <thread>
+#include <vector>
 
 #include "absl/strings/numbers.h"
 #include "api/block.h"
@@ -57,11 +58,11 @@ absl::StatusOr<ContentRange> ParseContentRange(const std::string& header) {
   return range;
 }
 
-// SHA-256 on a helper thread, so a large chunk is hashed while the calling thread writes the
-// same bytes to disk (hashing costs about as much CPU as the pwrite; serially they halve the
-// upload rate). Fork-join per chunk: Begin() hands the bytes over, Wait() returns once they are
-// hashed, so the caller's buffer is never read after Write returns and no bytes are copied.
-// The thread is started on the first chunk and lives as long as the upload.
+// SHA-256 on a helper thread, so the hash of a large piece overlaps with its pwrite and with
+// receiving the next piece (hashing costs more CPU than either; serially they halved the
+// upload rate). A large piece is copied once into the helper's buffer, so the caller's bytes
+// are never read after Update returns; the next Update or FinalHex waits for the hash to end.
+// Small pieces are hashed inline (in order). The thread starts with the first large piece.
 class ParallelSha256 {
  public:
   ParallelSha256() = default;
@@ -72,52 +73,56 @@ class ParallelSha256 {
       quit_ = true;
     }
     cv_.notify_all();
-    thread_.join();
+    thread_.join();  // after the piece in hand, if any
   }
   ParallelSha256(const ParallelSha256&) = delete;
   ParallelSha256& operator=(const ParallelSha256&) = delete;
 
-  void Begin(const char* data, size_t size) {
+  void Update(const char* data, size_t size) {
+    // Below this a thread hand-over costs more than it saves.
+    constexpr size_t kParallelMinBytes = 128 << 10;
+    Wait();
+    if (size < kParallelMinBytes) {
+      hasher_.Update(data, size);
+      return;
+    }
     if (!thread_.joinable()) thread_ = std::thread([this] { Run(); });
+    piece_.assign(data, data + size);
     {
       std::lock_guard lock(mutex_);
-      data_ = data;
-      size_ = size;
       busy_ = true;
     }
     cv_.notify_all();
   }
 
+  std::string FinalHex() {
+    Wait();
+    return hasher_.FinalHex();
+  }
+
+ private:
   void Wait() {
     std::unique_lock lock(mutex_);
     cv_.wait(lock, [&] { return !busy_; });
   }
 
-  // Only between Wait() and the next Begin().
-  Sha256& hasher() { return hasher_; }
-
- private:
   void Run() {
     std::unique_lock lock(mutex_);
     while (true) {
       cv_.wait(lock, [&] { return busy_ || quit_; });
-      if (busy_) {
-        lock.unlock();
-        hasher_.Update(data_, size_);
-        lock.lock();
-        busy_ = false;
-        cv_.notify_all();
-      } else {
-        return;
-      }
+      if (!busy_) return;
+      lock.unlock();
+      hasher_.Update(piece_.data(), piece_.size());
+      lock.lock();
+      busy_ = false;
+      cv_.notify_all();
     }
   }
 
-  Sha256 hasher_;
+  Sha256 hasher_;            // touched by the helper only while busy_
+  std::vector<char> piece_;  // likewise
   std::mutex mutex_;
   std::condition_variable cv_;
-  const char* data_ = nullptr;
-  size_t size_ = 0;
   bool busy_ = false;
   bool quit_ = false;
   std::thread thread_;
@@ -477,17 +482,8 @@ class FileUploadSink : public BodySink {
           Cat("the file exceeds the per-file limit of ", owner_.limits_.max_file_bytes, " bytes"),
           path_);
     }
-    // Small pieces are not worth a thread hand-over.
-    constexpr size_t kParallelHashMinBytes = 128 << 10;
-    bool parallel = hash_from_start && size >= kParallelHashMinBytes;
-    if (parallel) {
-      hasher_.Begin(data, size);
-    } else if (hash_from_start) {
-      hasher_.hasher().Update(data, size);
-    }
-    absl::Status written = WriteAll(data, size);
-    if (parallel) hasher_.Wait();
-    if (!written.ok()) return written;
+    if (hash_from_start) hasher_.Update(data, size);
+    if (absl::Status written = WriteAll(data, size); !written.ok()) return written;
     StartWriteback();
     return absl::OkStatus();
   }
@@ -587,7 +583,7 @@ class FileUploadSink : public BodySink {
     if (absl::Status synced = FsyncFd(fd, PartPath()); !synced.ok()) return ProblemResponse(synced);
     std::string sha;
     if (hash_from_start) {
-      sha = hasher_.hasher().FinalHex();
+      sha = hasher_.FinalHex();
     } else {
       auto hashed = Sha256OfFile(PartPath(), size);
       if (!hashed.ok()) return ProblemResponse(hashed.status());
