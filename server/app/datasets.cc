@@ -7,6 +7,7 @@
 #include <condition_variable>
 #include <map>
 #include <mutex>
+#include <system_error>
 #include <thread>
 #include <vector>
 
@@ -82,11 +83,17 @@ class ParallelSha256 {
     // Below this a thread hand-over costs more than it saves.
     constexpr size_t kParallelMinBytes = 128 << 10;
     Wait();
-    if (size < kParallelMinBytes) {
+    if (size >= kParallelMinBytes && !thread_.joinable() && !no_thread_) {
+      try {
+        thread_ = std::thread([this] { Run(); });
+      } catch (const std::system_error&) {
+        no_thread_ = true;  // out of threads: hash inline rather than fail the upload
+      }
+    }
+    if (size < kParallelMinBytes || !thread_.joinable()) {
       hasher_.Update(data, size);
       return;
     }
-    if (!thread_.joinable()) thread_ = std::thread([this] { Run(); });
     piece_.assign(data, data + size);
     {
       std::lock_guard lock(mutex_);
@@ -125,6 +132,7 @@ class ParallelSha256 {
   std::condition_variable cv_;
   bool busy_ = false;
   bool quit_ = false;
+  bool no_thread_ = false;
   std::thread thread_;
 };
 

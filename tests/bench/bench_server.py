@@ -1,6 +1,6 @@
 """Server benchmarks (issue [A]), printed as JSON lines:
 - upload throughput on loopback as a ratio to a plain file write (+fsync) of the same bytes,
-  measured in the same run (goal >= 0.7);
+  measured in the same run (goal >= 0.7): the median of CITYMESH_BENCH_UPLOAD_ROUNDS pairs;
 - GET /jobs/{id} with 200 concurrent keep-alive connections (wrk) while a job runs:
   requests/s and p99 latency (goal >= 5,000 req/s, p99 <= 20 ms on 2 cores).
 """
@@ -19,6 +19,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "integration"))
 from harness import Client, Server, Worker, make_block, upload_file  # noqa: E402
 
 UPLOAD_MIB = int(os.environ.get("CITYMESH_BENCH_UPLOAD_MIB", "512"))
+UPLOAD_ROUNDS = int(os.environ.get("CITYMESH_BENCH_UPLOAD_ROUNDS", "3"))
 
 
 CURL_VERSION = subprocess.run(["curl", "--version"], capture_output=True,
@@ -57,37 +58,46 @@ def bench_upload(server, token, workdir):
     manifest, _ = make_block(None, n_images=4, width=32, height=24)
     manifest["reference"] = {"file": "reference/big.ply", "kind": "lidar"}
     c = Client(server.url, token)
-    ds = c.post("/v1/datasets", body=manifest).json()["id"]
     # Warm the page cache for both sides alike.
     plain_write_seconds(src, os.path.join(workdir, "warm.bin"))
     os.unlink(os.path.join(workdir, "warm.bin"))
-    baseline = plain_write_seconds(src, os.path.join(workdir, "copy.bin"))
-    os.unlink(os.path.join(workdir, "copy.bin"))
-    # The client is curl (C, libcurl), not Python: its CPU time is reported so a reader can see
-    # the ratio measures the server, not the client.
-    client_before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    server_cpu_before = process_cpu_seconds(server.proc.pid)
-    start = time.perf_counter()
-    out = subprocess.run(
-        ["curl", "-sS", "-o", "/dev/null", "-w", "%{http_code}", "-T", src,
-         "-H", f"Authorization: Bearer {token}", "-H", f"X-Content-SHA256: {h.hexdigest()}",
-         "-H", "Content-Type: application/octet-stream",
-         f"{server.url}/v1/datasets/{ds}/files/reference/big.ply"],
-        capture_output=True, text=True)
-    upload = time.perf_counter() - start
-    server_cpu = process_cpu_seconds(server.proc.pid) - server_cpu_before
-    client_after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    client_cpu = (client_after.ru_utime - client_before.ru_utime
-                  + client_after.ru_stime - client_before.ru_stime)
-    ok = out.stdout.strip() in ("200", "201")
-    return {"bench": "upload_loopback", "mib": UPLOAD_MIB, "http_status": out.stdout.strip(),
+    # The machines are shared and noisy: ROUNDS pairs of (plain write, upload) back to back, each
+    # upload into a new dataset; the ratio reported is the median of the per-pair ratios.
+    rounds = []
+    for _ in range(UPLOAD_ROUNDS):
+        baseline = plain_write_seconds(src, os.path.join(workdir, "copy.bin"))
+        os.unlink(os.path.join(workdir, "copy.bin"))
+        ds = c.post("/v1/datasets", body=manifest).json()["id"]
+        # The client is curl (C, libcurl), not Python: its CPU time is reported so a reader can
+        # see that the ratio measures the server, not the client.
+        client_before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        server_cpu_before = process_cpu_seconds(server.proc.pid)
+        start = time.perf_counter()
+        out = subprocess.run(
+            ["curl", "-sS", "-o", "/dev/null", "-w", "%{http_code}", "-T", src,
+             "-H", f"Authorization: Bearer {token}", "-H", f"X-Content-SHA256: {h.hexdigest()}",
+             "-H", "Content-Type: application/octet-stream",
+             f"{server.url}/v1/datasets/{ds}/files/reference/big.ply"],
+            capture_output=True, text=True)
+        upload = time.perf_counter() - start
+        server_cpu = process_cpu_seconds(server.proc.pid) - server_cpu_before
+        client_after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        client_cpu = (client_after.ru_utime - client_before.ru_utime
+                      + client_after.ru_stime - client_before.ru_stime)
+        ok = out.stdout.strip() in ("200", "201")
+        rounds.append({"http_status": out.stdout.strip(), "upload_s": round(upload, 3),
+                       "plain_write_s": round(baseline, 3), "server_cpu_s": round(server_cpu, 2),
+                       "client_cpu_s": round(client_cpu, 2),
+                       "ratio": round(baseline / upload, 3) if ok else 0.0})
+    median = sorted(rounds, key=lambda r: r["ratio"])[len(rounds) // 2]
+    return {"bench": "upload_loopback", "mib": UPLOAD_MIB,
+            "http_status": ",".join(sorted({r["http_status"] for r in rounds})),
             "client": CURL_VERSION + " -T (one PUT, Content-Length, X-Content-SHA256)",
             "baseline": "python write 8 MiB blocks + fsync, same bytes, same filesystem",
-            "upload_s": round(upload, 3), "plain_write_s": round(baseline, 3),
-            "server_cpu_s": round(server_cpu, 2), "client_cpu_s": round(client_cpu, 2),
-            "upload_mib_s": round(UPLOAD_MIB / upload, 1),
-            "plain_write_mib_s": round(UPLOAD_MIB / baseline, 1),
-            "ratio": round(baseline / upload, 3) if ok else 0.0, "goal_ratio": 0.7}
+            "upload_mib_s": round(UPLOAD_MIB / median["upload_s"], 1),
+            "plain_write_mib_s": round(UPLOAD_MIB / median["plain_write_s"], 1),
+            "ratio": median["ratio"], "ratios": [r["ratio"] for r in rounds],
+            "rounds": rounds, "goal_ratio": 0.7}
 
 
 def bench_poll(server, token, worker_token):
