@@ -1,11 +1,15 @@
 # citymesh-simulate: the survey simulator (issue 3) and its tests.
 citymesh_require_embree()
 citymesh_require_opencv()
+# glTF scenes: Debian ships tinygltf as a shared library; its header wants stb (DESIGN.md §6).
+find_package(TinyGLTF REQUIRED)
 
 add_citymesh_library(citymesh_sim
   SOURCES scene.cc materials.cc platforms.cc moving.cc render.cc gnss.cc lidar.cc io.cc
-          simulate.cc render_mesh.cc
-  DEPS embree ${OpenCV_LIBS} TBB::tbb Eigen3::Eigen nlohmann_json::nlohmann_json OpenSSL::Crypto)
+          simulate.cc render_mesh.cc texture.cc gltf.cc external.cc
+  DEPS embree ${OpenCV_LIBS} TBB::tbb Eigen3::Eigen nlohmann_json::nlohmann_json OpenSSL::Crypto
+       TinyGLTF::TinyGLTF)
+target_include_directories(citymesh_sim SYSTEM PRIVATE /usr/include/stb)
 
 add_citymesh_executable(citymesh-simulate SOURCES main.cc DEPS citymesh_sim CLI11::CLI11)
 
@@ -17,3 +21,5 @@ add_citymesh_test(sim cli SOURCES cli_test.cc DEPS ${sim_test_deps} TIMEOUT 300)
 foreach(t block determinism cli)
   add_dependencies(sim_${t}_test citymesh-simulate)
 endforeach()
+add_citymesh_test(sim external SOURCES external_test.cc DEPS ${sim_test_deps} TIMEOUT 600)
+add_dependencies(sim_external_test citymesh-simulate)

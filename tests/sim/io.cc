@@ -2,12 +2,17 @@
 
 #include <openssl/evp.h>
 
+#include <algorithm>
 #include <cctype>
 #include <cmath>
 #include <cstring>
 #include <fstream>
+#include <map>
+#include <opencv2/imgcodecs.hpp>
 #include <sstream>
 #include <stdexcept>
+
+#include "tests/sim/texture.h"
 
 namespace citymesh::sim {
 
@@ -244,40 +249,124 @@ PlyMesh ReadPly(const std::filesystem::path& path) {
   return mesh;
 }
 
+namespace {
+
+// The image named by the last token of a map_Kd line (options such as -s or -bm come first).
+std::string MapKdFile(const std::string& rest) {
+  std::istringstream ls(rest);
+  std::string tok, last;
+  while (ls >> tok) last = tok;
+  return last;
+}
+
+}  // namespace
+
 PlyMesh ReadObj(const std::filesystem::path& path) {
   std::ifstream f(path);
   if (!f) throw std::runtime_error("cannot open " + path.string());
   PlyMesh mesh;
+  std::vector<Vec2> uvs;                   // vt records, OBJ convention (v up)
+  std::map<std::string, int> mtl_texture;  // material name -> texture index, -1 untextured
+  std::map<std::string, int> texture_of_file;
+  int current_texture = -1;
+  bool any_texture = false;
+  auto load_mtl = [&](const std::filesystem::path& mtl_path) {
+    std::ifstream m(mtl_path);
+    if (!m) throw std::runtime_error(path.string() + ": cannot open mtllib " + mtl_path.string());
+    std::string line, current;
+    while (std::getline(m, line)) {
+      if (!line.empty() && line.back() == '\r') line.pop_back();
+      std::istringstream ls(line);
+      std::string kw;
+      ls >> kw;
+      if (kw == "newmtl") {
+        ls >> current;
+        mtl_texture[current] = -1;
+      } else if (kw == "map_Kd" && !current.empty()) {
+        std::string rest;
+        std::getline(ls, rest);
+        const std::filesystem::path img = mtl_path.parent_path() / MapKdFile(rest);
+        auto it = texture_of_file.find(img.string());
+        if (it == texture_of_file.end()) {
+          const cv::Mat bgr = cv::imread(img.string(), cv::IMREAD_COLOR);
+          if (bgr.empty())
+            throw std::runtime_error(mtl_path.string() + ": cannot read map_Kd " + img.string());
+          mesh.textures.push_back(MakeTexture(bgr, img.string()));
+          it = texture_of_file.emplace(img.string(), static_cast<int>(mesh.textures.size()) - 1)
+                   .first;
+        }
+        mtl_texture[current] = it->second;
+      }
+    }
+  };
   std::string line;
   int line_no = 0;
   while (std::getline(f, line)) {
     ++line_no;
+    if (!line.empty() && line.back() == '\r') line.pop_back();
     std::istringstream ls(line);
     std::string kw;
     ls >> kw;
+    auto where = [&] { return path.string() + ":" + std::to_string(line_no) + ": "; };
     if (kw == "v") {
       Vec3 v;
-      if (!(ls >> v.x() >> v.y() >> v.z()))
-        throw std::runtime_error(path.string() + ":" + std::to_string(line_no) + ": bad vertex");
+      if (!(ls >> v.x() >> v.y() >> v.z())) throw std::runtime_error(where() + "bad vertex");
       mesh.vertices.push_back(v);
+    } else if (kw == "vt") {
+      Vec2 t;
+      if (!(ls >> t.x() >> t.y())) throw std::runtime_error(where() + "bad texture coordinate");
+      uvs.push_back(t);
+    } else if (kw == "mtllib") {
+      std::string rest;
+      std::getline(ls, rest);
+      const size_t b = rest.find_first_not_of(" \t");
+      if (b != std::string::npos) load_mtl(path.parent_path() / rest.substr(b));
+    } else if (kw == "usemtl") {
+      std::string name;
+      ls >> name;
+      const auto it = mtl_texture.find(name);
+      current_texture = it == mtl_texture.end() ? -1 : it->second;
     } else if (kw == "f") {
       std::vector<uint32_t> idx;
+      std::vector<long> tidx;
       std::string tok;
       while (ls >> tok) {
-        const long i = std::stol(tok.substr(0, tok.find('/')));
         const long n = static_cast<long>(mesh.vertices.size());
+        const long i = std::stol(tok.substr(0, tok.find('/')));
         const long k = i < 0 ? n + i : i - 1;
-        if (k < 0 || k >= n)
-          throw std::runtime_error(path.string() + ":" + std::to_string(line_no) +
-                                   ": face index out of range");
+        if (k < 0 || k >= n) throw std::runtime_error(where() + "face index out of range");
         idx.push_back(static_cast<uint32_t>(k));
+        const size_t slash = tok.find('/');
+        long t = -1;
+        if (slash != std::string::npos && slash + 1 < tok.size() && tok[slash + 1] != '/') {
+          const long ti = std::stol(tok.substr(slash + 1));
+          const long nt = static_cast<long>(uvs.size());
+          t = ti < 0 ? nt + ti : ti - 1;
+          if (t < 0 || t >= nt) throw std::runtime_error(where() + "texture index out of range");
+        }
+        tidx.push_back(t);
       }
+      const bool textured = current_texture >= 0 &&
+                            std::all_of(tidx.begin(), tidx.end(), [](long t) { return t >= 0; });
       for (size_t k = 1; k + 1 < idx.size(); ++k) {
         mesh.faces.push_back({idx[0], idx[k], idx[k + 1]});
         mesh.face_material.push_back(-1);
+        mesh.face_texture.push_back(textured ? current_texture : -1);
+        std::array<Vec2, 3> px{Vec2::Zero(), Vec2::Zero(), Vec2::Zero()};
+        if (textured) {
+          const Texture::Level& l0 = mesh.textures[current_texture].levels[0];
+          const size_t corner[3] = {0, k, k + 1};
+          for (int c = 0; c < 3; ++c) {
+            const Vec2& t = uvs[tidx[corner[c]]];
+            px[c] = Vec2(t.x() * l0.width, (1.0 - t.y()) * l0.height);  // OBJ's v points up
+          }
+          any_texture = true;
+        }
+        mesh.face_uv_px.push_back(px);
       }
     }
   }
+  if (!any_texture) mesh.face_texture.clear(), mesh.face_uv_px.clear(), mesh.textures.clear();
   return mesh;
 }
 
@@ -286,7 +375,9 @@ PlyMesh ReadMesh(const std::filesystem::path& path) {
   for (char& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
   if (ext == ".ply") return ReadPly(path);
   if (ext == ".obj") return ReadObj(path);
-  throw std::invalid_argument(path.string() + ": unsupported mesh format (use .ply or .obj)");
+  if (ext == ".gltf" || ext == ".glb") return ReadGltf(path);
+  throw std::invalid_argument(path.string() +
+                              ": unsupported mesh format (use .ply, .obj, .gltf or .glb)");
 }
 
 }  // namespace citymesh::sim

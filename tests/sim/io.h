@@ -33,12 +33,24 @@ struct PlyMesh {
   std::vector<Vec3> vertices;
   std::vector<std::array<uint32_t, 3>> faces;
   std::vector<int> face_material;  // -1 when absent
+  // Textured faces (OBJ with map_Kd, glTF base colour textures); face_texture is empty or has
+  // one entry per face, -1 for untextured faces. face_uv_px holds the corners' positions in
+  // level-0 texels of that texture (x right, y down from the image top).
+  std::vector<Texture> textures;
+  std::vector<int32_t> face_texture;
+  std::vector<std::array<Vec2, 3>> face_uv_px;
 };
 PlyMesh ReadPly(const std::filesystem::path& path);
-// Wavefront OBJ: `v` and `f` records (polygons fan-triangulated, v/vt/vn and negative indices
-// accepted); materials and textures are ignored (faces get procedural materials).
+// Wavefront OBJ: `v`, `vt` and `f` records (polygons fan-triangulated, v/vt/vn and negative
+// indices accepted); `mtllib` + `usemtl` materials with a `map_Kd` image texture the faces that
+// have texture coordinates, other faces get procedural materials.
 PlyMesh ReadObj(const std::filesystem::path& path);
-// By extension: .ply or .obj.
+// glTF 2.0 (.gltf with external or data-URI buffers, or .glb): triangle primitives of the
+// default scene's node tree with their transforms, the base colour texture of their material
+// (TEXCOORD_n as the material says). glTF is y-up: positions are turned to z-up,
+// (x, y, z)_gltf -> (x, -z, y). Draco-compressed files are refused with a message.
+PlyMesh ReadGltf(const std::filesystem::path& path);
+// By extension: .ply, .obj, .gltf or .glb.
 PlyMesh ReadMesh(const std::filesystem::path& path);
 
 }  // namespace citymesh::sim

@@ -1,9 +1,12 @@
 // citymesh-simulate: synthetic aerial + MMS + backpack survey blocks with ground truth.
 //   citymesh-simulate --preset tiny|small|city --seed N --out DIR [--contact-sheet] [...]
 //   citymesh-simulate render --mesh FILE --cameras cameras.json --out DIR
+#include <tbb/global_control.h>
+
 #include <CLI/CLI.hpp>
 #include <cstdio>
 #include <exception>
+#include <memory>
 
 #include "tests/sim/render_mesh.h"
 #include "tests/sim/simulate.h"
@@ -19,10 +22,16 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"tiny", "small", "city"}));
   app.add_option("--seed", so.seed, "random seed; the same seed gives byte-identical output");
   app.add_option("--out", so.out_dir, "output block folder");
-  app.add_option("--scene", so.scene_file, "external scene mesh (.ply or .obj) instead of the city")
+  int threads = 0;
+  app.add_option("--threads", threads,
+                 "worker threads (0 = all cores); output does not depend on it")
+      ->check(CLI::Range(0, 1024));
+  app.add_option("--scene", so.scene_file,
+                 "external scene mesh (.ply, .obj with textures, .gltf, .glb) instead of the city")
       ->check(CLI::ExistingFile);
   app.add_option("--paths", so.paths_file,
-                 "with --scene: JSON {\"mms\": [[x,y],...], \"backpack\": [[x,y],...]}")
+                 "with --scene: JSON {\"mms\": [[x,y],...], \"backpack\": [[x,y],...]}; "
+                 "without it the paths follow free corridors found by ray casting")
       ->check(CLI::ExistingFile);
   app.add_flag("--contact-sheet", so.contact_sheet, "also write contact_sheet.png");
   app.add_option("--spp", so.samples_per_pixel, "samples per pixel (square numbers: 4, 9, ...)")
@@ -45,7 +54,7 @@ int main(int argc, char** argv) {
 
   RenderMeshOptions ro;
   CLI::App* render = app.add_subcommand("render", "render a mesh from given cameras");
-  render->add_option("--mesh", ro.mesh_file, "mesh (.ply or .obj)")
+  render->add_option("--mesh", ro.mesh_file, "mesh (.ply, .obj, .gltf or .glb)")
       ->required()
       ->check(CLI::ExistingFile);
   render->add_option("--cameras", ro.cameras_file, "cameras.json or block.json")
@@ -55,6 +64,11 @@ int main(int argc, char** argv) {
   render->add_option("--spp", ro.samples_per_pixel, "samples per pixel")->check(CLI::Range(1, 64));
 
   CLI11_PARSE(app, argc, argv);
+  // Benchmarks compare against a one-thread run; TBB honours this for every loop of the process.
+  std::unique_ptr<tbb::global_control> limit;
+  if (threads > 0)
+    limit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism,
+                                                  static_cast<size_t>(threads));
   try {
     if (render->parsed()) {
       const int n = RenderMesh(ro);

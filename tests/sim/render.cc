@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "tests/sim/random.h"
+#include "tests/sim/texture.h"
 
 namespace citymesh::sim {
 namespace {
@@ -101,7 +102,7 @@ Hit Tracer::Intersect(const Vec3& org, const Vec3& dir, float tnear, float tfar,
   rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
   rtcIntersect1(static_, &ctx, &rh);
   if (rh.hit.geomID != RTC_INVALID_GEOMETRY_ID) {
-    h = {true, rh.ray.tfar, 0, rh.hit.primID};
+    h = {true, rh.ray.tfar, 0, rh.hit.primID, rh.hit.u, rh.hit.v};
   }
   if (dyn && !dyn->set().mesh.faces.empty()) {
     RTCRayHit rd;
@@ -109,7 +110,8 @@ Hit Tracer::Intersect(const Vec3& org, const Vec3& dir, float tnear, float tfar,
     rd.hit.geomID = RTC_INVALID_GEOMETRY_ID;
     rd.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
     rtcIntersect1(dyn->handle(), &ctx, &rd);
-    if (rd.hit.geomID != RTC_INVALID_GEOMETRY_ID) h = {true, rd.ray.tfar, 1, rd.hit.primID};
+    if (rd.hit.geomID != RTC_INVALID_GEOMETRY_ID)
+      h = {true, rd.ray.tfar, 1, rd.hit.primID, rd.hit.u, rd.hit.v};
   }
   return h;
 }
@@ -226,7 +228,16 @@ SampleResult Shade(const ShadeContext& c, const Vec3& org, const Vec3& dir, doub
   const double cosv = std::max(0.15, -n.dot(dir));
   SurfaceSample ss{p, n, s.face_material[h.prim], s.face_param[h.prim],
                    static_cast<float>((travelled + h.t) * c.pixel_angle / cosv)};
-  const MaterialResponse m = EvaluateMaterial(c.tracer.scene(), ss);
+  MaterialResponse m = EvaluateMaterial(c.tracer.scene(), ss);
+  if (h.layer == 0 && !s.face_texture.empty() && s.face_texture[h.prim] >= 0) {
+    // A textured face of an external scene: its image instead of the procedural material, at
+    // the mip level whose texels are as large as the pixel footprint.
+    const auto& uv = s.face_uv_px[h.prim];
+    const Vec2 px = uv[0] * (1.0 - h.u - h.v) + uv[1] * h.u + uv[2] * h.v;
+    const float level = std::log2(std::max(1.f, ss.footprint_m / s.face_texel_m[h.prim]));
+    m.albedo = SampleTexture(s.textures[static_cast<size_t>(s.face_texture[h.prim])], px, level);
+    m.mirror = 0.f;
+  }
   const Vec3 o = p + n * 2e-3;
   // Direct sun with hard shadows.
   Rgb light = Rgb::Zero();

@@ -21,6 +21,7 @@ struct Hit {
   float t = 0;
   int layer = -1;  // 0 static scene, 1 dynamic set
   uint32_t prim = 0;
+  float u = 0, v = 0;  // barycentric: p = (1 - u - v) * v0 + u * v1 + v * v2
 };
 
 // Owns the Embree device and the static scene's BVH; dynamic sets are committed per image.

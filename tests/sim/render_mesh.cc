@@ -66,6 +66,25 @@ Scene SceneFromMesh(const std::string& file) {
     const Vec3 n = (b - a).cross(c - a);
     scene.face_normal.push_back(n.norm() > 0 ? Vec3(n.normalized()) : Vec3::UnitZ());
   }
+  if (!mesh.face_texture.empty()) {
+    scene.textures = mesh.textures;
+    scene.face_texture = mesh.face_texture;
+    scene.face_uv_px = mesh.face_uv_px;
+    // One level-0 texel's size on the surface (from the face's area in metres and in texels)
+    // picks the mip level that matches a pixel footprint.
+    scene.face_texel_m.resize(mesh.faces.size(), 0.f);
+    for (size_t f = 0; f < mesh.faces.size(); ++f) {
+      if (scene.face_texture[f] < 0) continue;
+      const auto& t = mesh.face_uv_px[f];
+      const Vec3 a = scene.vertices[mesh.faces[f][0]], b = scene.vertices[mesh.faces[f][1]],
+                 c = scene.vertices[mesh.faces[f][2]];
+      const double area_m2 = 0.5 * (b - a).cross(c - a).norm();
+      const Vec2 e1 = t[1] - t[0], e2 = t[2] - t[0];
+      const double area_px2 = 0.5 * std::abs(e1.x() * e2.y() - e1.y() * e2.x());
+      scene.face_texel_m[f] =
+          area_px2 > 0 ? static_cast<float>(std::sqrt(area_m2 / area_px2)) : 1e9f;
+    }
+  }
   scene.extent = {lo - origin, hi - origin};
   return scene;
 }

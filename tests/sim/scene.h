@@ -57,6 +57,18 @@ struct Gcp {
   uint32_t decal = 0;
 };
 
+// An image texture of an external scene as a mip pyramid of linear-RGB texels (level 0 = full
+// size, each next level half as large), so that a sample can match the pixel footprint instead of
+// aliasing. Texel (x, y) of a level is rgb[3 * (y * width + x) + c], y down from the image top.
+struct Texture {
+  struct Level {
+    int width = 0, height = 0;
+    std::vector<float> rgb;
+  };
+  std::string name;  // the image file or glTF image it came from, for messages
+  std::vector<Level> levels;
+};
+
 struct Region {
   std::string name, description;
   Box3 box;  // local frame
@@ -100,6 +112,13 @@ struct Scene {
   std::vector<uint32_t> face_param;  // facade style seed, decal index, ...
   std::vector<uint8_t> face_region;  // index into regions, kNoRegion if none
   std::vector<Vec3> face_normal;     // unit, outward
+  // Textured faces of external scenes (empty for the procedural city): per face the texture
+  // index (-1 = procedural material), the texture coordinates of its corners in level-0 texels
+  // of that texture (x right, y down), and the size on the surface of one level-0 texel.
+  std::vector<Texture> textures;
+  std::vector<int32_t> face_texture;
+  std::vector<std::array<Vec2, 3>> face_uv_px;
+  std::vector<float> face_texel_m;
   std::vector<Decal> decals;
   std::vector<Gcp> gcps;
   std::vector<Region> regions;

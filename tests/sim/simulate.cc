@@ -135,60 +135,6 @@ Preset MakePreset(const std::string& name, const Scene& scene) {
   return p;
 }
 
-Preset MakeExternalPreset(const std::string& name, const Scene& scene, const Tracer& tracer,
-                          const std::string& paths_file) {
-  Preset p;
-  p.name = name;
-  const bool tiny = name == "tiny";
-  p.aerial.width = tiny ? 640 : 800, p.aerial.height = tiny ? 480 : 600;
-  p.aerial.fx = tiny ? 800 : 1000;
-  p.mms.width = p.backpack.width = tiny ? 512 : 640;
-  p.mms.height = p.backpack.height = tiny ? 384 : 480;
-  p.mms.fx = tiny ? 330 : 420, p.backpack.fx = tiny ? 290 : 360;
-  p.mms.spacing_m = 3.0, p.mms.speed_mps = 8.0;
-  p.backpack.spacing_m = tiny ? 3.0 : 1.0, p.backpack.speed_mps = 1.1;
-  p.aerial.start_utc = "2016-11-07T02:31:05Z";
-  p.mms.start_utc = "2019-05-21T06:12:40Z";
-  p.backpack.start_utc = "2019-05-22T01:45:10Z";
-  const Box3& e = scene.extent;
-  p.aerial.height_m = std::max(120.0, e.max.z() + 60.0);
-  const double gsd = p.aerial.height_m / p.aerial.fx;
-  const double base = p.aerial.height * gsd * (1 - p.aerial.forward_overlap);
-  const double gap = p.aerial.width * gsd * (1 - p.aerial.side_overlap);
-  p.aerial.center = Vec2(0.5 * (e.min.x() + e.max.x()), 0.5 * (e.min.y() + e.max.y()));
-  p.aerial.stations_per_strip = static_cast<int>(std::ceil((e.max.x() - e.min.x()) / base)) + 1;
-  p.aerial.strips = static_cast<int>(std::ceil((e.max.y() - e.min.y()) / gap)) + 1;
-  if (paths_file.empty()) return p;
-  std::ifstream f(paths_file);
-  if (!f) throw std::invalid_argument("cannot open --paths " + paths_file);
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(f);
-  } catch (const std::exception& ex) {
-    throw std::invalid_argument("--paths " + paths_file + ": " + ex.what());
-  }
-  for (const char* key : {"mms", "backpack"}) {
-    if (!j.contains(key)) continue;
-    TerrestrialRun run;
-    for (const auto& xy : j.at(key)) {
-      if (!xy.is_array() || xy.size() < 2)
-        throw std::invalid_argument(std::string("--paths: ") + key + " needs [x, y] points");
-      const double x = xy.at(0).get<double>() - scene.origin.x();
-      const double y = xy.at(1).get<double>() - scene.origin.y();
-      // The surface under the point: the first hit of a ray from above the scene.
-      const Hit h = tracer.Intersect(Vec3(x, y, e.max.z() + 5.0), -Vec3::UnitZ(), 0.f, 1e6f);
-      if (!h.valid)
-        throw std::invalid_argument(std::string("--paths: ") + key + " point outside the scene");
-      run.path.points.emplace_back(x, y, e.max.z() + 5.0 - h.t);
-    }
-    if (run.path.points.size() < 2)
-      throw std::invalid_argument(std::string("--paths: ") + key + " needs at least two points");
-    run.s_end = run.path.Length();
-    (std::string(key) == "mms" ? p.mms : p.backpack).runs.push_back(run);
-  }
-  return p;
-}
-
 namespace {
 
 Json Vec3Json(const Vec3& v, int decimals) {
@@ -316,11 +262,12 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
 
   SimulateSummary sum;
   const bool external = !opt.scene_file.empty();
-  const Scene scene = external ? SceneFromMesh(opt.scene_file)
-                               : BuildScene(PresetSceneConfig(opt.preset), opt.seed);
-  const Tracer tracer(scene);
-  const Preset preset = external ? MakeExternalPreset(opt.preset, scene, tracer, opt.paths_file)
+  Scene scene = external ? SceneFromMesh(opt.scene_file)
+                         : BuildScene(PresetSceneConfig(opt.preset), opt.seed);
+  // An external scene's plan adds its GCP targets to the geometry, so it comes before the BVH.
+  const Preset preset = external ? MakeExternalPreset(opt.preset, &scene, opt.paths_file)
                                  : MakePreset(opt.preset, scene);
+  const Tracer tracer(scene);
   Survey survey = PlanSurvey(scene, preset.aerial, preset.mms, preset.backpack, opt.seed);
   for (Sensor& s : survey.sensors) s.k = Rounded(s.k);
   for (Shot& shot : survey.shots) shot.camera.k = survey.sensors[shot.sensor].k;

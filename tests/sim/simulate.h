@@ -44,10 +44,9 @@ Preset MakePreset(const std::string& name, const Scene& scene);
 // For an external scene: aerial strips over its bounding box with the preset's overlaps and image
 // sizes; MMS and backpack runs along the polylines of `paths_file`
 // ({"mms": [[x, y], ...], "backpack": [[x, y], ...]}, scene CRS), on the surface found by a
-// vertical ray. Without a paths file only aerial images are planned.
-class Tracer;
-Preset MakeExternalPreset(const std::string& name, const Scene& scene, const Tracer& tracer,
-                          const std::string& paths_file);
+// vertical ray, or without a paths file along free corridors found by ray casting
+// (external.h); GCP targets on free flat ground and roofs are added to the scene's geometry.
+Preset MakeExternalPreset(const std::string& name, Scene* scene, const std::string& paths_file);
 
 struct SimulateSummary {
   int images = 0, aerial = 0, mms = 0, backpack = 0;
