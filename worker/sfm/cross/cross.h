@@ -1,0 +1,143 @@
+// Joint aerial ↔ terrestrial matching guided by geometry (paper §2.3, after Hu & Wu 2017).
+//
+// Generic SIFT fails between aerial and street images (view change, 5–10× scale change). So for
+// each terrestrial image and its best few aerial images, the aerial image is warped into the
+// terrestrial camera's current pose through a coarse surface (a DSM of the sparse aerial cloud):
+// a SYNTHETIC view at about the aerial resolution that looks like the terrestrial image. The real
+// terrestrial image, scaled to the same resolution, is matched against it (SIFT, ratio test,
+// fundamental RANSAC). Every synthetic pixel remembers the aerial pixel it shows, so a match is a
+// true terrestrial ↔ aerial correspondence whatever the surface or pose error. The aerial point is
+// then refined by normalised cross-correlation against the terrestrial patch warped into the
+// aerial geometry, the pair is checked with an essential-matrix RANSAC on the two cameras, the
+// terrestrial point is snapped to an existing keypoint (to join terrestrial tracks) and the aerial
+// point is appended to the aerial image's keypoints.
+#pragma once
+
+#include <Eigen/Core>
+#include <filesystem>
+#include <nlohmann/json.hpp>
+#include <utility>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "api/block.h"
+#include "worker/core/progress.h"
+#include "worker/sfm/model/camera.h"
+#include "worker/sfm/model/features_io.h"
+#include "worker/sfm/model/matches_io.h"
+
+namespace citymesh::sfm::cross {
+
+struct CrossMatchOptions {
+  // Surface: DSM cell size and the per-cell height percentile (1 = highest point, so a cell that
+  // holds roof and façade points takes the roof and the façade becomes its edge).
+  double dsm_cell_m = 0.5;
+  double dsm_percentile = 1.0;
+  // Rays beyond this range find no surface (far streets are too oblique to match anyway).
+  double max_range_m = 120.0;
+
+  // Aerial images per terrestrial image, the ones whose rays to the terrestrial image's surface
+  // points are closest in direction to the terrestrial rays (when candidates are not given).
+  int max_aerial_per_image = 4;
+  // An aerial image must see at least this share of the terrestrial image's surface samples.
+  double min_coverage = 0.15;
+
+  // Synthetic views sample the aerial image this many times per aerial pixel; the terrestrial
+  // image is downscaled to the same pixel size (never upscaled). 1–2 keeps the scale change
+  // within what SIFT matches reliably; above 1 because SIFT finds too few blobs on views of
+  // ~100 aerial px.
+  double synthetic_px_per_aerial_px = 2.5;
+
+  // SIFT on the scaled terrestrial and synthetic images: OpenCV contrast threshold (low, the
+  // images are small and soft) and Lowe's ratio.
+  double sift_contrast_threshold = 0.01;
+  int sift_max_features = 4000;
+  double ratio = 0.85;
+  // Guided matching: up to guided_max_corners corners of the scaled real image, NCC windows of
+  // (2r+1)² synthetic px, searched ± guided_search_px around the SIFT-homography prediction
+  // (half that when SIFT found one); a match needs guided_min_ncc and a margin of
+  // guided_uniqueness over any other peak.
+  int guided_max_corners = 400;
+  int guided_radius_px = 7;
+  int guided_search_px = 16;
+  double guided_min_ncc = 0.6;
+  double guided_uniqueness = 0.05;
+  // A match is dropped when its displacement (real → synthetic) differs by more than this from
+  // the median of its 6 nearest matches' (synthetic px).
+  double smoothness_px = 2.0;
+  // Fundamental-matrix RANSAC between scaled terrestrial and synthetic pixels; loose, because a
+  // surface error bends the warp smoothly.
+  double fundamental_threshold_px = 2.0;
+
+  // Refinement on the aerial image: NCC of a (2r+1)² aerial-pixel patch, searched ± search px
+  // around the SIFT position; links under min_ncc are dropped.
+  int ncc_radius_px = 5;
+  int ncc_search_px = 2;
+  double min_ncc = 0.5;
+  // A link whose refinement fails (weak texture on one side, peak outside the window) keeps the
+  // position from the synthetic view, which the guided NCC already checked.
+  bool keep_unrefined = true;
+  // Essential-matrix RANSAC between terrestrial and aerial rays, threshold in aerial pixels.
+  double essential_threshold_px = 1.5;
+
+  // A terrestrial point snaps to the nearest existing keypoint within this distance (full
+  // resolution px) so the link joins the terrestrial tracks; otherwise a keypoint is appended.
+  double snap_radius_px = 1.5;
+  // Appended aerial keypoints closer than this (aerial px) are shared between links, so that
+  // links from several terrestrial images form one track.
+  double aerial_merge_px = 0.3;
+
+  // A pair keeps its links only with at least this many; an image counts as linked with at
+  // least min_links over all its pairs.
+  int min_pair_links = 5;
+  int min_links = 15;
+
+  // Development: when set, each pair's scaled terrestrial image and synthetic view are written
+  // side by side as pair_<terrestrial>_<aerial>.png into this existing folder.
+  std::filesystem::path debug_dir;
+
+  absl::Status Check() const;  // names the field and the rule it breaks
+};
+
+struct CrossMatchInputs {
+  const api::Block& block;             // images, sensors (platform), masks
+  std::filesystem::path dataset_dir;   // block.json's folder: images and masks are read from here
+  std::vector<Intrinsics> intrinsics;  // per Block::sensors index (adjusted)
+  std::vector<Pose> poses;             // per Block::images index, current estimate, local frame
+  std::vector<bool> usable;            // per image: registered in its own block
+  Eigen::Vector3d origin = Eigen::Vector3d::Zero();  // local frame = block CRS − origin
+  std::vector<Eigen::Vector3d> aerial_points;        // sparse aerial cloud, local frame, metres
+  // (terrestrial image, aerial image) pairs to try; empty = chosen by RunCrossMatch.
+  std::vector<std::pair<int, int>> candidates;
+};
+
+struct CrossImageLinks {
+  int image = 0;          // Block::images index of the terrestrial image
+  int links = 0;          // kept links over all its aerial images
+  int aerial_images = 0;  // aerial images with ≥ min_pair_links links
+  int synthetic_views = 0;
+  std::string reason;  // why it has no links, "" otherwise
+};
+
+struct CrossMatchSummary {
+  int terrestrial_images = 0;  // usable terrestrial images tried
+  int linked_images = 0;       // of those, with ≥ min_links links
+  int synthetic_views = 0;     // rendered
+  double median_links = 0;     // over terrestrial_images
+  int total_links = 0;
+  std::vector<CrossImageLinks> images;
+  double seconds = 0;
+  nlohmann::json ToJson() const;
+};
+
+// Appends kCross pairs (image_a = terrestrial, image_b = aerial) to `out`, and to `features` the
+// aerial keypoints the links use (all-zero descriptor) and terrestrial keypoints where no existing
+// one was near. InvalidArgument when the inputs' sizes disagree with the block; an image that
+// cannot be read is a per-image reason, not an error.
+absl::StatusOr<CrossMatchSummary> RunCrossMatch(const CrossMatchOptions& options,
+                                                const CrossMatchInputs& inputs,
+                                                std::vector<ImageFeatures>& features,
+                                                std::vector<PairMatches>& out, Progress& progress);
+
+}  // namespace citymesh::sfm::cross
