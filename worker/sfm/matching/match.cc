@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <cmath>
 
 #include "absl/strings/str_cat.h"
 #include "worker/core/task_dir.h"
@@ -24,6 +25,13 @@ absl::Status MatchOptions::Check() const {
   if (max_parallel_pairs < 0) {
     return absl::InvalidArgumentError("max_parallel_pairs: must be >= 0 (0 = automatic)");
   }
+  if (!(prior_sigmas > 0)) return absl::InvalidArgumentError("prior_sigmas: must be positive");
+  if (!(prior_min_rotation_deg > 0)) {
+    return absl::InvalidArgumentError("prior_min_rotation_deg: must be positive");
+  }
+  if (!(prior_min_direction_deg >= 0)) {
+    return absl::InvalidArgumentError("prior_min_direction_deg: must be >= 0");
+  }
   if (max_listed_images < 0) return absl::InvalidArgumentError("max_listed_images: must be >= 0");
   return absl::OkStatus();
 }
@@ -31,9 +39,13 @@ absl::Status MatchOptions::Check() const {
 nlohmann::json MatchSummary::ToJson() const {
   nlohmann::json kinds = nlohmann::json::object();
   for (const auto& [name, k] : per_kind) {
-    kinds[name] = {{"candidate_pairs", k.candidate_pairs}, {"matched_pairs", k.matched_pairs},
-                   {"verified_pairs", k.verified_pairs},   {"rotation_pairs", k.rotation_pairs},
-                   {"inliers_median", k.inliers_median},   {"inliers", k.inliers}};
+    kinds[name] = {{"candidate_pairs", k.candidate_pairs},
+                   {"matched_pairs", k.matched_pairs},
+                   {"verified_pairs", k.verified_pairs},
+                   {"rotation_pairs", k.rotation_pairs},
+                   {"prior_rejected_pairs", k.prior_rejected_pairs},
+                   {"inliers_median", k.inliers_median},
+                   {"inliers", k.inliers}};
   }
   return {{"images", images},
           {"per_kind", kinds},
@@ -96,6 +108,7 @@ absl::StatusOr<MatchSummary> RunMatch(const MatchOptions& options, const MatchIn
 
   std::vector<PairMatches> results(to_match.size());
   std::vector<PairModel> models(to_match.size(), PairModel::kNone);
+  std::vector<char> prior_rejected(to_match.size(), 0);
   std::atomic<int> done{0};
   const int total = static_cast<int>(to_match.size());
   const int concurrency = options.max_parallel_pairs > 0 ? options.max_parallel_pairs
@@ -105,8 +118,25 @@ absl::StatusOr<MatchSummary> RunMatch(const MatchOptions& options, const MatchIn
     tbb::parallel_for(0, total, [&](int k) {
       const CandidatePair& c = to_match[k];
       PairMatchReport report;
+      const api::Image& ia = block.images[c.image_a];
+      const api::Image& ib = block.images[c.image_b];
+      RelativePosePrior prior;
+      prior.rotation = ib.world_from_cam.transpose() * ia.world_from_cam;
+      prior.translation = ib.world_from_cam.transpose() * (ia.center - ib.center);
+      const double rotation_sigma_deg = std::hypot(ia.rotation_sigma_deg, ib.rotation_sigma_deg);
+      prior.max_rotation_error_deg =
+          std::max(options.prior_min_rotation_deg, options.prior_sigmas * rotation_sigma_deg);
+      const double center_sigma_m = std::hypot(ia.center_sigma_m.norm(), ib.center_sigma_m.norm());
+      const double baseline_m = (ia.center - ib.center).norm();
+      if (baseline_m > options.prior_sigmas * center_sigma_m) {
+        prior.max_direction_error_deg =
+            std::atan(options.prior_sigmas * center_sigma_m / baseline_m) * 180.0 / M_PI +
+            options.prior_min_direction_deg;
+      }
       results[k] = MatchPair(options.matching, features[c.image_a], features[c.image_b],
-                             intrinsics[c.image_a], intrinsics[c.image_b], &report);
+                             intrinsics[c.image_a], intrinsics[c.image_b], &report,
+                             options.use_pose_prior ? &prior : nullptr);
+      prior_rejected[k] = report.rejected_models > 0 && results[k].matches.empty();
       results[k].image_a = c.image_a;
       results[k].image_b = c.image_b;
       results[k].kind = c.kind;
@@ -134,6 +164,7 @@ absl::StatusOr<MatchSummary> RunMatch(const MatchOptions& options, const MatchIn
     PairMatches& r = results[k];
     KindSummary& ks = summary.per_kind[std::string(PairKindName(r.kind))];
     ++ks.matched_pairs;
+    ks.prior_rejected_pairs += prior_rejected[k];
     if (r.matches.empty()) continue;
     ++ks.verified_pairs;
     ks.rotation_pairs += models[k] == PairModel::kRotation;

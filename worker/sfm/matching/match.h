@@ -25,6 +25,17 @@ namespace citymesh::sfm {
 struct MatchOptions {
   PairSelectionOptions pairs;
   PairMatchingOptions matching;
+  // Check every verified model against the relative orientation of the initial EO
+  // (RelativePosePrior): rotation within max(prior_min_rotation_deg, prior_sigmas × the combined
+  // rotation σ of the two images); baseline direction within atan(prior_sigmas × combined centre σ
+  // / baseline) + prior_min_direction_deg, checked only when the baseline exceeds prior_sigmas ×
+  // the combined centre σ.
+  // Off by default: on tiny7 it rejected more good pairs than bad ones (planar and zero-baseline
+  // rig pairs give a model whose rotation is off although the matches are right).
+  bool use_pose_prior = false;
+  double prior_sigmas = 3.0;
+  double prior_min_rotation_deg = 1.0;
+  double prior_min_direction_deg = 3.0;
   bool try_cross_pairs = false;
   bool keep_cross_matches = false;
   int max_parallel_pairs = 0;   // 0 = TBB's choice
@@ -42,10 +53,11 @@ struct MatchInputs {
 
 struct KindSummary {
   int candidate_pairs = 0;
-  int matched_pairs = 0;   // pairs tried
-  int verified_pairs = 0;  // with ≥ min_inliers verified matches
-  int rotation_pairs = 0;  // verified by the homography (pure rotation)
-  int inliers_median = 0;  // over verified pairs
+  int matched_pairs = 0;         // pairs tried
+  int verified_pairs = 0;        // with ≥ min_inliers verified matches
+  int rotation_pairs = 0;        // verified by the homography (pure rotation)
+  int prior_rejected_pairs = 0;  // dropped: every model disagreed with the initial EO
+  int inliers_median = 0;        // over verified pairs
   int64_t inliers = 0;
 };
 

@@ -28,6 +28,12 @@ absl::Status PairMatchingOptions::Check() const {
   if (!(guided_max_error_px > 0)) {
     return absl::InvalidArgumentError("guided_max_error_px: must be positive");
   }
+  if (guided_min_inliers < 5) {
+    return absl::InvalidArgumentError("guided_min_inliers: must be at least 5");
+  }
+  if (!(guided_depth_factor >= 1)) {
+    return absl::InvalidArgumentError("guided_depth_factor: must be >= 1");
+  }
   if (!(guided_max_ratio > 0 && guided_max_ratio <= 1)) {
     return absl::InvalidArgumentError("guided_max_ratio: must be in (0, 1]");
   }
@@ -156,6 +162,8 @@ struct Model {
   Eigen::Matrix3d H = Eigen::Matrix3d::Identity();  // rotation: x_b ~ H x_a
   std::vector<FeatureMatch> inliers;
   double median_angle_deg = 0;
+  // Essential: range of the inliers' depths in A (units of the unit baseline).
+  double min_depth = 0, max_depth = std::numeric_limits<double>::infinity();
 };
 
 // Estimates the essential matrix (with cheirality by recoverPose) and the homography on `matches`,
@@ -222,6 +230,20 @@ Model Verify(const PairMatchingOptions& options, const std::vector<FeatureMatch>
     model.kind = PairModel::kEssential;
     model.R = R;
     model.t = t;
+    std::vector<double> depths;
+    for (const FeatureMatch& m : e_inliers) {
+      double la, lb;
+      if (Depths(R, t, na[m.feature_a].homogeneous(), nb[m.feature_b].homogeneous(), &la, &lb) &&
+          la > 0) {
+        depths.push_back(la);
+      }
+    }
+    if (depths.size() >= 5) {
+      std::sort(depths.begin(), depths.end());
+      model.min_depth = depths[depths.size() / 20] / options.guided_depth_factor;
+      model.max_depth =
+          depths[depths.size() - 1 - depths.size() / 20] * options.guided_depth_factor;
+    }
     model.inliers = std::move(e_inliers);
   }
   return model;
@@ -267,6 +289,7 @@ std::vector<FeatureMatch> GuidedMatches(const PairMatchingOptions& options, cons
         if (norm_b[j] < kMinSquaredNorm) continue;
         double la, lb;
         if (!Depths(model.R, model.t, xa, xb, &la, &lb) || la <= 0 || lb <= 0) continue;
+        if (la < model.min_depth || la > model.max_depth) continue;
         offer(i, j);
       }
     }
@@ -308,11 +331,37 @@ std::vector<FeatureMatch> GuidedMatches(const PairMatchingOptions& options, cons
   return matches;
 }
 
+// Angles (degrees) between a model and the prior: rotation, baseline direction.
+std::pair<double, double> PriorErrors(const Model& model, const RelativePosePrior& prior) {
+  Eigen::Matrix3d R = model.R;
+  if (model.kind == PairModel::kRotation) {
+    // A homography between normalised coordinates of a pure rotation is a scaled rotation.
+    Eigen::JacobiSVD<Eigen::Matrix3d> svd(model.H, Eigen::ComputeFullU | Eigen::ComputeFullV);
+    R = svd.matrixU() * svd.matrixV().transpose();
+    if (R.determinant() < 0) R = -R;
+  }
+  const double rotation_deg = RotationAngleDeg(prior.rotation, R);
+  double direction_deg = 0;
+  if (model.kind == PairModel::kEssential && prior.translation.norm() > 0) {
+    const double c = model.t.normalized().dot(prior.translation.normalized());
+    direction_deg = std::acos(std::clamp(c, -1.0, 1.0)) * 180.0 / std::numbers::pi;
+  }
+  return {rotation_deg, direction_deg};
+}
+
+bool AgreesWithPrior(const Model& model, const RelativePosePrior& prior, double* rotation_deg) {
+  const auto [r, d] = PriorErrors(model, prior);
+  *rotation_deg = r;
+  if (r > prior.max_rotation_error_deg) return false;
+  return prior.max_direction_error_deg <= 0 || d <= prior.max_direction_error_deg;
+}
+
 }  // namespace
 
 PairMatches MatchPair(const PairMatchingOptions& options, const ImageFeatures& features_a,
                       const ImageFeatures& features_b, const Intrinsics& intrinsics_a,
-                      const Intrinsics& intrinsics_b, PairMatchReport* report) {
+                      const Intrinsics& intrinsics_b, PairMatchReport* report,
+                      const RelativePosePrior* prior) {
   PairMatchReport local;
   PairMatchReport& rep = report ? *report : local;
   rep = {};
@@ -339,6 +388,32 @@ PairMatches MatchPair(const PairMatchingOptions& options, const ImageFeatures& f
     const double threshold_norm = options.max_error_px / (0.5 * (focal_a + focal_b));
 
     Model model = Verify(options, putative, na, nb, threshold_norm);
+    if (prior && model.kind != PairModel::kNone &&
+        !AgreesWithPrior(model, *prior, &rep.rotation_error_deg)) {
+      ++rep.rejected_models;
+      // Once more without the matches of the rejected model.
+      std::vector<FeatureMatch> rest;
+      std::vector<FeatureMatch> rejected = model.inliers;
+      std::sort(rejected.begin(), rejected.end(), [](const FeatureMatch& x, const FeatureMatch& y) {
+        return std::pair(x.feature_a, x.feature_b) < std::pair(y.feature_a, y.feature_b);
+      });
+      for (const FeatureMatch& m : putative) {
+        if (!std::binary_search(rejected.begin(), rejected.end(), m,
+                                [](const FeatureMatch& x, const FeatureMatch& y) {
+                                  return std::pair(x.feature_a, x.feature_b) <
+                                         std::pair(y.feature_a, y.feature_b);
+                                })) {
+          rest.push_back(m);
+        }
+      }
+      model = Verify(options, rest, na, nb, threshold_norm);
+      if (model.kind != PairModel::kNone &&
+          !AgreesWithPrior(model, *prior, &rep.rotation_error_deg)) {
+        ++rep.rejected_models;
+        rep.dropped = "verified model disagrees with the initial orientation";
+        return result;
+      }
+    }
     rep.model = model.kind;
     rep.ransac_inliers = static_cast<int>(model.inliers.size());
     rep.median_triangulation_angle_deg = model.median_angle_deg;
@@ -353,7 +428,7 @@ PairMatches MatchPair(const PairMatchingOptions& options, const ImageFeatures& f
       return result;
     }
     std::vector<FeatureMatch> final_matches = model.inliers;
-    if (options.guided_matching) {
+    if (options.guided_matching && rep.ransac_inliers >= options.guided_min_inliers) {
       std::vector<FeatureMatch> guided =
           GuidedMatches(options, model, na, nb, focal_a, focal_b, desc_a, norm_a, desc_b, norm_b);
       rep.guided = static_cast<int>(guided.size());
@@ -361,7 +436,9 @@ PairMatches MatchPair(const PairMatchingOptions& options, const ImageFeatures& f
       // first model's inliers if the re-estimation lost matches (it should not).
       if (guided.size() > final_matches.size()) {
         Model refined = Verify(options, guided, na, nb, threshold_norm);
-        if (refined.kind == model.kind && refined.inliers.size() >= final_matches.size()) {
+        double ignored;
+        if (refined.kind == model.kind && refined.inliers.size() >= final_matches.size() &&
+            (!prior || AgreesWithPrior(refined, *prior, &ignored))) {
           final_matches = std::move(refined.inliers);
         }
       }

@@ -22,15 +22,24 @@ struct PairMatchingOptions {
   bool cross_check = true;  // keep a match only if each feature is the other's nearest
   // Geometric verification: Sampson error threshold in pixels (converted to normalised units by
   // the mean focal length of the two cameras) and RANSAC confidence / iteration bound.
-  double max_error_px = 2.0;
+  // 1 px: on tiny7 2 px let more wrong matches through (terrestrial 94 % → 97 % correct at 1 px)
+  // while keeping the verified pairs (234 → 227).
+  double max_error_px = 1.0;
   double confidence = 0.999;
   int max_ransac_iterations = 10000;
   // Guided matching: every feature pair within guided_max_error_px of each other's epipolar line
   // (or, for a rotation, of the homography transfer) and in front of both cameras is a candidate;
   // the best candidate is kept with the ratio test among candidates and the mutual check.
+  // Guided matching extrapolates the first model over the whole image, so a wrong model (from a
+  // repeated texture, or inliers in one small patch) would gain many wrong matches: it runs only
+  // when the first model has at least guided_min_inliers inliers, and candidates must also lie
+  // in the depth range of those inliers (their 5–95 % depths widened by guided_depth_factor), which
+  // cuts the epipolar line to a segment.
   bool guided_matching = true;
-  double guided_max_error_px = 2.0;
-  double guided_max_ratio = 0.85;
+  double guided_max_error_px = 1.0;
+  double guided_max_ratio = 0.8;
+  int guided_min_inliers = 40;
+  double guided_depth_factor = 1.5;
   // A pair with fewer verified matches, or an inlier fraction of the putative matches below
   // min_inlier_ratio, is dropped (returned with no matches).
   int min_inliers = 15;
@@ -54,15 +63,31 @@ struct PairMatchReport {
   int ransac_inliers = 0;  // of the first model, before guided matching
   int guided = 0;          // matches after guided matching (before the final re-estimation)
   double median_triangulation_angle_deg = 0;
-  std::string dropped;  // why the pair has no matches ("" when it has)
+  double rotation_error_deg = 0;  // of the accepted model against the prior (0 without a prior)
+  int rejected_models = 0;        // models rejected by the prior
+  std::string dropped;            // why the pair has no matches ("" when it has)
 };
 
-// Matches two images. The result's image_a / image_b / kind are left for the caller to set;
-// `report` (optional) receives the details. Never throws: OpenCV failures drop the pair with the
-// reason in report->dropped.
+// The relative orientation the initial EO implies, x_b = R·x_a + t in camera axes, with how far
+// the estimate may deviate. Repeated textures (shutters, window rows, bricks) give consistent
+// wrong match sets that pass RANSAC; their model usually disagrees with the prior rotation.
+struct RelativePosePrior {
+  Eigen::Matrix3d rotation = Eigen::Matrix3d::Identity();
+  Eigen::Vector3d translation = Eigen::Vector3d::Zero();
+  double max_rotation_error_deg = 5.0;
+  // Bound on the angle between estimated and prior baseline direction; ≤ 0 leaves it unchecked
+  // (when the baseline is not large against the position uncertainty).
+  double max_direction_error_deg = 0;
+};
+
+// Matches two images. With a prior, a model that disagrees with it is rejected and RANSAC is
+// run once more on the putative matches it did not explain. The result's image_a / image_b / kind
+// are left for the caller to set; `report` (optional) receives the details. Never throws: OpenCV
+// failures drop the pair with the reason in report->dropped.
 PairMatches MatchPair(const PairMatchingOptions& options, const ImageFeatures& features_a,
                       const ImageFeatures& features_b, const Intrinsics& intrinsics_a,
-                      const Intrinsics& intrinsics_b, PairMatchReport* report = nullptr);
+                      const Intrinsics& intrinsics_b, PairMatchReport* report = nullptr,
+                      const RelativePosePrior* prior = nullptr);
 
 // Symmetric epipolar distance in pixels (max of the distances of each point to the other's
 // epipolar line, scaled by that camera's mean focal) of a pixel pair under a relative pose

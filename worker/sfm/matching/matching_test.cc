@@ -221,6 +221,24 @@ TEST(MatchPair, VerifiedMatchesAreCorrectUnderTruth) {
   EXPECT_GE(p.correct, 0.95 * p.matches);
 }
 
+TEST(MatchPair, PriorRejectsADisagreeingModel) {
+  const Rendered a = RenderView(LookAt({0, 0, 1.6}, {7, 9, 1.5}));
+  const Rendered b = RenderView(LookAt({1.5, -0.4, 1.8}, {7.5, 9, 1.2}));
+  RelativePosePrior prior;
+  RelativePose(a.pose, b.pose, &prior.rotation, &prior.translation);
+  prior.max_rotation_error_deg = 1.0;
+  prior.max_direction_error_deg = 5.0;
+  PairMatchReport report;
+  EXPECT_GT(MatchPair({}, a.features, b.features, a.k, b.k, &report, &prior).matches.size(), 200u);
+  EXPECT_LT(report.rotation_error_deg, 1.0);
+  EXPECT_EQ(report.rejected_models, 0);
+  // A prior rotated by 10° about the vertical: every model disagrees.
+  prior.rotation = prior.rotation * Eigen::AngleAxisd(0.17, Eigen::Vector3d::UnitY()).matrix();
+  EXPECT_TRUE(MatchPair({}, a.features, b.features, a.k, b.k, &report, &prior).matches.empty());
+  EXPECT_GE(report.rejected_models, 1);
+  EXPECT_NE(report.dropped.find("initial orientation"), std::string::npos);
+}
+
 TEST(MatchPair, PureRotationIsVerifiedByHomography) {
   const Rendered a = RenderView(LookAt({0, 0, 1.6}, {7, 9, 1.5}));
   const Rendered b = RenderView(LookAt({0, 0, 1.6}, {9, 7.5, 2.0}));
