@@ -114,10 +114,19 @@ absl::StatusOr<ImageFeatures> ExtractFeatures(const FeaturesOptions& options, co
   }
   const double sx = double(work.cols) / grey.cols, sy = double(work.rows) / grey.rows;
 
-  // nfeatures = 0 because OpenCV applies retainBest before the mask: with a mask it would keep
-  // fewer than max_features. We keep the best ourselves after the margin filter.
-  cv::Ptr<cv::SIFT> sift = cv::SIFT::create(0, options.octave_layers, options.contrast_threshold,
-                                            options.edge_threshold, options.sigma);
+  // OpenCV keeps its nfeatures strongest before applying the mask and before computing
+  // descriptors (most of the time on large images). So ask for max_features scaled up by the
+  // invalid area plus a margin for the scale-dependent filter, and keep the best ourselves after
+  // the filter.
+  int request = options.max_features;
+  if (!detect_mask.empty()) {
+    const double valid_fraction =
+        std::max(0.05, double(cv::countNonZero(detect_mask)) / detect_mask.total());
+    request = static_cast<int>(std::min(1e8, 1.25 * options.max_features / valid_fraction));
+  }
+  cv::Ptr<cv::SIFT> sift =
+      cv::SIFT::create(request, options.octave_layers, options.contrast_threshold,
+                       options.edge_threshold, options.sigma);
   std::vector<cv::KeyPoint> cv_keypoints;
   cv::Mat cv_descriptors;
   sift->detectAndCompute(work, detect_mask, cv_keypoints, cv_descriptors);
