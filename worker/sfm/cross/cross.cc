@@ -175,10 +175,6 @@ class CrossMatcher {
         cos_sum +=
             (c_t - s.point_m).normalized().dot((in_.poses[a].center - s.point_m).normalized());
       }
-      if (getenv("CROSS_DEBUG")) {
-        fprintf(stderr, "choose t%d a%zu seen %d of %zu cos %.3f\n", terrestrial, a, seen,
-                samples.size(), seen ? cos_sum / seen : 0.0);
-      }
       if (seen == 0 || seen < options_.min_coverage * samples.size()) continue;
       scored.push_back({-cos_sum / seen, static_cast<int>(a)});
     }
@@ -243,10 +239,6 @@ class CrossMatcher {
             dsm_.CastRay(pose.center, WorldRayFromPixel(k, pose, px), options_.max_range_m);
         if (!hit) continue;
         const auto apx = SeenBy(aerial, *hit, a.mask);
-        if (getenv("CROSS_DEBUG") && x == w / 2 && y % 8 == 0) {
-          fprintf(stderr, "t%d a%d y%d hit %.2f %.2f %.2f -> %.1f %.1f\n", terrestrial, aerial, y,
-                  hit->x(), hit->y(), hit->z(), apx ? apx->x() : -1, apx ? apx->y() : -1);
-        }
         if (!apx) continue;
         view.map_x.at<float>(y, x) = static_cast<float>(apx->x() - 0.5);
         view.map_y.at<float>(y, x) = static_cast<float>(apx->y() - 0.5);
@@ -294,7 +286,6 @@ class CrossMatcher {
     double best;
     cv::Point loc;
     cv::minMaxLoc(score, nullptr, &best, nullptr, &loc);
-    if (getenv("CROSS_DEBUG")) fprintf(stderr, "ncc %.2f at %d %d\n", best, loc.x, loc.y);
     if (loc.x == 0 || loc.y == 0 || loc.x == score.cols - 1 || loc.y == score.rows - 1) {
       return std::nullopt;  // peak outside the search window
     }
@@ -472,10 +463,6 @@ class CrossMatcher {
     cv::Mat desc_real, desc_synth;
     sift_->detectAndCompute(real, real_mask, kp_real, desc_real);
     sift_->detectAndCompute(view.image, synth_mask, kp_synth, desc_synth);
-    if (getenv("CROSS_DEBUG")) {
-      fprintf(stderr, "pair t%d a%d kp %zu/%zu size %dx%d\n", terrestrial, aerial, kp_real.size(),
-              kp_synth.size(), view.image.cols, view.image.rows);
-    }
     if (kp_real.size() < 8 || kp_synth.size() < 8) return {};
 
     cv::BFMatcher matcher(cv::NORM_L2);
@@ -523,13 +510,11 @@ class CrossMatcher {
     // surface step (roof edge, façade foot): no reliable aerial position there.
     constexpr double jump_px = 3.0;
     std::vector<Link> links;
-    int lost[3] = {0, 0, 0};
     for (size_t i = 0; i < pts_real.size(); ++i) {
       if (!inlier[i]) continue;
       const double sx = pts_synth[i].x, sy = pts_synth[i].y;
       const auto a = MapAt(view, sx, sy, jump_px);
       if (!a) {
-        ++lost[0];
         continue;
       }
       // Local Jacobian of the warp, central differences where both sides are on the same
@@ -550,7 +535,6 @@ class CrossMatcher {
         }
       }
       if (!jacobian_ok) {
-        ++lost[0];
         continue;
       }
       if (std::abs(aerial_from_synth.determinant()) < 1e-6) continue;
@@ -563,7 +547,6 @@ class CrossMatcher {
         link.terrestrial_px = features_[terrestrial].xy(link.terrestrial_keypoint);
       }
       if (!MaskValid(t_img.mask, link.terrestrial_px)) {
-        ++lost[1];
         continue;
       }
       const auto refined =
@@ -572,23 +555,13 @@ class CrossMatcher {
         link.aerial_px = refined->first;
         link.ncc = refined->second;
       } else if (options_.keep_unrefined) {
-        ++lost[2];
         link.aerial_px = *a;
         link.ncc = 0;
       } else {
-        ++lost[2];
         continue;
       }
       if (!MaskValid(a_img.mask, link.aerial_px)) continue;
       links.push_back(link);
-    }
-    if (getenv("CROSS_DEBUG")) {
-      fprintf(stderr,
-              "pair t%d a%d scale %.3f s %.3f size %dx%d kp %zu/%zu putative %u F %d refined %zu "
-              "lost %d %d %d\n",
-              terrestrial, aerial, scale, *s, view.image.cols, view.image.rows, kp_real.size(),
-              kp_synth.size(), putative, cv::countNonZero(inlier), links.size(), lost[0], lost[1],
-              lost[2]);
     }
     if (links.size() < static_cast<size_t>(std::max(5, options_.min_pair_links))) return {};
 
@@ -610,6 +583,51 @@ class CrossMatcher {
       if (e_inlier[i]) kept.push_back(links[i]);
     }
     return kept;
+  }
+
+  // All links of one terrestrial image must agree with ONE pose of it: each aerial ray is put on
+  // the DSM (accurate for the ground, within a cell for façades) and a RANSAC resection rejects
+  // links that no pose explains (a lane mark matched to its neighbour passes every per-pair
+  // test when the camera looks along the street). Fewer than 6 links: left as they are.
+  template <typename PairLinks>
+  void PoseFilter(int terrestrial, std::vector<PairLinks>& pairs) const {
+    std::vector<cv::Point3d> object;
+    std::vector<cv::Point2d> image;
+    std::vector<std::pair<size_t, size_t>> where;
+    for (size_t p = 0; p < pairs.size(); ++p) {
+      const int a = pairs[p].aerial;
+      for (size_t i = 0; i < pairs[p].used.size(); ++i) {
+        const auto& [tp, ap] = pairs[p].used[i];
+        const Pose& pose = in_.poses[a];
+        const auto x = dsm_.CastRay(pose.center, WorldRayFromPixel(IntrinsicsOf(a), pose, ap), 1e4);
+        const Eigen::Vector2d n = NormalizedFromPixel(IntrinsicsOf(terrestrial), tp);
+        if (!x) continue;
+        object.emplace_back(x->x(), x->y(), x->z());
+        image.emplace_back(n.x(), n.y());
+        where.push_back({p, i});
+      }
+    }
+    if (object.size() < 6) return;
+    // Around the current pose, so RANSAC samples are small numbers.
+    const Eigen::Vector3d c = in_.poses[terrestrial].center;
+    for (auto& o : object) o -= cv::Point3d(c.x(), c.y(), c.z());
+    cv::Mat rvec, tvec;
+    std::vector<int> inliers;
+    const bool ok = cv::solvePnPRansac(
+        object, image, cv::Mat::eye(3, 3, CV_64F), cv::Mat(), rvec, tvec, false, 500,
+        static_cast<float>(options_.pose_threshold_px / IntrinsicsOf(terrestrial).fx()), 0.999,
+        inliers, cv::SOLVEPNP_EPNP);
+    if (!ok || inliers.size() < 6) return;
+    std::vector<std::vector<bool>> keep(pairs.size());
+    for (size_t p = 0; p < pairs.size(); ++p) keep[p].assign(pairs[p].used.size(), false);
+    for (int i : inliers) keep[where[i].first][where[i].second] = true;
+    for (size_t p = 0; p < pairs.size(); ++p) {
+      size_t w = 0;
+      for (size_t i = 0; i < pairs[p].used.size(); ++i) {
+        if (keep[p][i]) pairs[p].used[w++] = pairs[p].used[i];
+      }
+      pairs[p].used.resize(w);
+    }
   }
 
   // Index of the aerial keypoint for `px`, sharing one appended within aerial_merge_px.
@@ -678,6 +696,7 @@ absl::Status CrossMatchOptions::Check() const {
   if (ncc_search_px < 1) return bad("ncc_search_px", "must be >= 1");
   if (!(min_ncc >= -1 && min_ncc <= 1)) return bad("min_ncc", "must be -1..1");
   if (!(essential_threshold_px > 0)) return bad("essential_threshold_px", "must be > 0");
+  if (!(pose_threshold_px > 0)) return bad("pose_threshold_px", "must be > 0");
   if (!(snap_radius_px >= 0)) return bad("snap_radius_px", "must be >= 0");
   if (!(aerial_merge_px >= 0)) return bad("aerial_merge_px", "must be >= 0");
   if (min_pair_links < 5) return bad("min_pair_links", "must be >= 5 (essential matrix)");
@@ -782,6 +801,12 @@ absl::StatusOr<CrossMatchSummary> RunCrossMatch(const CrossMatchOptions& options
         }
         if (samples.empty()) entry.reason = "no surface in view";
         if (entry.reason.empty() && aerials.empty()) entry.reason = "no aerial image sees its view";
+        struct PairLinks {
+          int aerial;
+          uint32_t putative;
+          std::vector<std::pair<Eigen::Vector2d, Eigen::Vector2d>> used;  // terrestrial, aerial px
+        };
+        std::vector<PairLinks> pairs;
         for (int a : aerials) {
           if (samples.empty()) break;
           uint32_t putative = 0;
@@ -794,30 +819,33 @@ absl::StatusOr<CrossMatchSummary> RunCrossMatch(const CrossMatchOptions& options
           // One link per terrestrial and per aerial keypoint: keep the best correlated.
           std::sort(links.begin(), links.end(),
                     [](const Link& x, const Link& y) { return x.ncc > y.ncc; });
-          PairMatches pair;
-          pair.image_a = t;
-          pair.image_b = a;
-          pair.kind = PairKind::kCross;
-          pair.putative = putative;
-          std::vector<std::pair<Eigen::Vector2d, Eigen::Vector2d>> used;
+          PairLinks pair{a, putative, {}};
           for (const Link& l : links) {
             bool duplicate = false;
-            for (const auto& [ut, ua] : used) {
+            for (const auto& [ut, ua] : pair.used) {
               if ((ut - l.terrestrial_px).norm() < 0.5 || (ua - l.aerial_px).norm() < 0.5) {
                 duplicate = true;
                 break;
               }
             }
-            if (duplicate) continue;
-            used.push_back({l.terrestrial_px, l.aerial_px});
+            if (!duplicate) pair.used.push_back({l.terrestrial_px, l.aerial_px});
           }
-          if (static_cast<int>(used.size()) < options.min_pair_links) continue;
-          for (const auto& [tp, ap] : used) {
+          pairs.push_back(std::move(pair));
+        }
+        matcher.PoseFilter(t, pairs);
+        for (auto& p : pairs) {
+          if (static_cast<int>(p.used.size()) < options.min_pair_links) continue;
+          PairMatches pair;
+          pair.image_a = t;
+          pair.image_b = p.aerial;
+          pair.kind = PairKind::kCross;
+          pair.putative = p.putative;
+          for (const auto& [tp, ap] : p.used) {
             int tk = matcher.Snap(t, tp);
             if (tk < 0 || (features[t].xy(tk) - tp).norm() > 1e-3) {
               tk = static_cast<int>(matcher.Append(t, tp));
             }
-            const uint32_t ak = matcher.AerialKeypoint(a, ap);
+            const uint32_t ak = matcher.AerialKeypoint(p.aerial, ap);
             pair.matches.push_back({static_cast<uint32_t>(tk), ak});
           }
           entry.links += static_cast<int>(pair.matches.size());

@@ -58,14 +58,14 @@ struct CrossMatchOptions {
   // (2r+1)² synthetic px, searched ± guided_search_px around the SIFT-homography prediction
   // (half that when SIFT found one); a match needs guided_min_ncc and a margin of
   // guided_uniqueness over any other peak.
-  int guided_max_corners = 400;
+  int guided_max_corners = 800;
   int guided_radius_px = 7;
   int guided_search_px = 16;
-  double guided_min_ncc = 0.6;
+  double guided_min_ncc = 0.5;
   double guided_uniqueness = 0.05;
   // A match is dropped when its displacement (real → synthetic) differs by more than this from
   // the median of its 6 nearest matches' (synthetic px).
-  double smoothness_px = 2.0;
+  double smoothness_px = 3.0;
   // Fundamental-matrix RANSAC between scaled terrestrial and synthetic pixels; loose, because a
   // surface error bends the warp smoothly.
   double fundamental_threshold_px = 2.0;
@@ -81,6 +81,9 @@ struct CrossMatchOptions {
   // Essential-matrix RANSAC between terrestrial and aerial rays, threshold in aerial pixels.
   double essential_threshold_px = 1.5;
 
+  // Resection of each terrestrial image from its links (aerial rays put on the DSM): links
+  // further than this from the best pose are dropped (px; loose, the DSM is coarse).
+  double pose_threshold_px = 8.0;
   // A terrestrial point snaps to the nearest existing keypoint within this distance (full
   // resolution px) so the link joins the terrestrial tracks; otherwise a keypoint is appended.
   double snap_radius_px = 1.5;

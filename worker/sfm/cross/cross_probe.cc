@@ -141,6 +141,7 @@ int main(int argc, char** argv) {
   app.add_option("--guided-unique", options.guided_uniqueness);
   app.add_option("--corners", options.guided_max_corners);
   app.add_option("--smooth", options.smoothness_px);
+  app.add_option("--pose-threshold", options.pose_threshold_px);
   app.add_option("--keep-unrefined", options.keep_unrefined);
   app.add_option("--min-pair-links", options.min_pair_links);
   app.add_option("--f-threshold", options.fundamental_threshold_px);
