@@ -3,14 +3,18 @@
 // Generic SIFT fails between aerial and street images (view change, 5–10× scale change). So for
 // each terrestrial image and its best few aerial images, the aerial image is warped into the
 // terrestrial camera's current pose through a coarse surface (a DSM of the sparse aerial cloud):
-// a SYNTHETIC view at about the aerial resolution that looks like the terrestrial image. The real
-// terrestrial image, scaled to the same resolution, is matched against it (SIFT, ratio test,
-// fundamental RANSAC). Every synthetic pixel remembers the aerial pixel it shows, so a match is a
-// true terrestrial ↔ aerial correspondence whatever the surface or pose error. The aerial point is
-// then refined by normalised cross-correlation against the terrestrial patch warped into the
-// aerial geometry, the pair is checked with an essential-matrix RANSAC on the two cameras, the
-// terrestrial point is snapped to an existing keypoint (to join terrestrial tracks) and the aerial
-// point is appended to the aerial image's keypoints.
+// a SYNTHETIC view that looks like the terrestrial image, sampled 2.5× finer than the aerial
+// pixels. The real terrestrial image is brought to the aerial pixel size (and resampled to the
+// synthetic one) and matched against it: SIFT + ratio + mutual check fix the coarse alignment
+// (homography), guided NCC at corners finds the bulk, a displacement-smoothness filter and a
+// fundamental RANSAC reject mismatches. Every synthetic pixel remembers the aerial pixel it
+// shows, so a match is a true terrestrial ↔ aerial correspondence whatever the surface or pose
+// error. The aerial point is refined by NCC against the terrestrial patch warped into the aerial
+// geometry; each pair is checked by an essential-matrix RANSAC on the two cameras' rays, and all
+// links of a terrestrial image by a RANSAC resection (aerial rays put on the DSM). The
+// terrestrial point snaps to an existing keypoint (to join terrestrial tracks) or is appended;
+// the aerial point is appended to the aerial image's keypoints (shared between links within
+// aerial_merge_px, so links from several terrestrial images form one track).
 #pragma once
 
 #include <Eigen/Core>
@@ -44,9 +48,9 @@ struct CrossMatchOptions {
   double min_coverage = 0.15;
 
   // Synthetic views sample the aerial image this many times per aerial pixel; the terrestrial
-  // image is downscaled to the same pixel size (never upscaled). 1–2 keeps the scale change
-  // within what SIFT matches reliably; above 1 because SIFT finds too few blobs on views of
-  // ~100 aerial px.
+  // image is reduced to the aerial pixel size and resampled to the same grid (never upscaled
+  // beyond full resolution). Above 1 because SIFT and the NCC windows find too little on views
+  // of ~100 aerial px.
   double synthetic_px_per_aerial_px = 2.5;
 
   // SIFT on the scaled terrestrial and synthetic images: OpenCV contrast threshold (low, the
