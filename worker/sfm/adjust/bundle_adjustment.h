@@ -89,9 +89,13 @@ struct BundleOptions {
 
   // --- solver
   BundleLinearSolver linear_solver = BundleLinearSolver::kAuto;
-  int dense_schur_max_poses = 100;    // kAuto: DENSE_SCHUR up to this many pose blocks
-  int sparse_schur_max_poses = 3000;  // kAuto: SPARSE_SCHUR up to this, ITERATIVE_SCHUR beyond
-  int max_iterations = 100;           // per pass
+  int dense_schur_max_poses = 100;  // kAuto: DENSE_SCHUR up to this many pose blocks
+  // kAuto: SPARSE_SCHUR up to this, ITERATIVE_SCHUR beyond. Measured on a 1000-image aerial
+  // block (1.05 M observations, 5 shared sensors, loaded 2-core machine): SPARSE_SCHUR 216 s,
+  // DENSE_SCHUR 136 s, ITERATIVE_SCHUR 95 s, same solution: the per-sensor intrinsics couple
+  // every camera, so the reduced camera system is nearly dense at that size.
+  int sparse_schur_max_poses = 500;
+  int max_iterations = 100;  // per pass
   int num_threads = 2;
   double function_tolerance = 1e-9;  // relative cost change that ends a pass
   double gradient_tolerance = 1e-12;
