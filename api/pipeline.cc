@@ -11,6 +11,14 @@ const std::vector<StageSpec>& PipelineStages() {
   // DESIGN.md §3 order. Append new stages after their dependencies (see pipeline.h).
   static const std::vector<StageSpec> stages = {
       {.name = "validate", .depends_on = {}, .cost_weight = 1, .testing_only = false},
+      // Features depend only on the images and the features options: reused across jobs.
+      {.name = "features",
+       .depends_on = {"validate"},
+       .cost_weight = 6,
+       .testing_only = false,
+       .reusable_per_dataset = true},
+      {.name = "match", .depends_on = {"features"}, .cost_weight = 5, .testing_only = false},
+      {.name = "sfm", .depends_on = {"features", "match"}, .cost_weight = 6, .testing_only = false},
       // Scheduler tests only: sleeps, fails, crashes or allocates on request (job option
       // "testing"), optionally fanned out into several tasks.
       {.name = "testing_sleep", .depends_on = {"validate"}, .cost_weight = 1, .testing_only = true},

@@ -20,6 +20,9 @@ struct StageSpec {
   std::vector<std::string_view> depends_on;  // stages whose artifacts this one reads
   double cost_weight = 1;                    // expected relative cost, > 0
   bool testing_only = false;  // only with --enable-test-stages; never in a normal job
+  // The stage's artifacts depend only on the dataset and on the job option member named like
+  // the stage: a later job of the same dataset with an equal member reuses them (features).
+  bool reusable_per_dataset = false;
 };
 
 // All stages in DAG order, including testing-only ones.

@@ -19,6 +19,8 @@ packages=(
   libtbb-dev libtinygltf-dev libstb-dev libexiv2-dev
   # tests and benchmarks
   libgtest-dev libgmock-dev libbenchmark-dev wrk curl jq zip unzip tar python3
+  # the SfM baseline of the benchmarks and the COLMAP-model test (model_analyzer)
+  colmap
 )
 
 missing=()

@@ -194,35 +194,114 @@ void Scheduler::QueueReadyStages(Conn& c, const std::string& job, int64_t now) {
   }
   nlohmann::json options = nlohmann::json::parse(options_json, nullptr, false);
   if (!options.is_object()) options = nlohmann::json::object();
-  for (const auto& [name, status] : status_of) {
-    if (status != "waiting") continue;
-    const api::StageSpec* spec = api::FindStage(name);
-    bool ready = true;
-    if (spec != nullptr) {
-      for (std::string_view dep : spec->depends_on) {
-        auto it = status_of.find(std::string(dep));
-        if (it != status_of.end() && it->second != "successful" && it->second != "skipped") {
-          ready = false;
+  bool reused_any = false;
+  // Reusing a stage can make later stages ready, so repeat until nothing changes.
+  for (bool changed = true; changed;) {
+    changed = false;
+    for (auto& [name, status] : status_of) {
+      if (status != "waiting") continue;
+      const api::StageSpec* spec = api::FindStage(name);
+      bool ready = true;
+      if (spec != nullptr) {
+        for (std::string_view dep : spec->depends_on) {
+          auto it = status_of.find(std::string(dep));
+          if (it != status_of.end() && it->second != "successful" && it->second != "skipped") {
+            ready = false;
+          }
         }
       }
-    }
-    if (!ready) continue;
-    int count = TaskCount(name, options);
-    for (int i = 0; i < count; ++i) {
+      if (!ready) continue;
+      if (spec != nullptr && spec->reusable_per_dataset && ReuseStage(c, job, name, options, now)) {
+        status = "successful";
+        changed = reused_any = true;
+        continue;
+      }
+      status = "queued";
+      int count = TaskCount(name, options);
+      for (int i = 0; i < count; ++i) {
+        c.Prepare(
+             "INSERT INTO tasks (id, job_id, stage, idx, count, status, not_before_ms) "
+             "VALUES (?, ?, ?, ?, ?, 'queued', 0)")
+            .BindAll(NewId("task_"), job, name, i, count)
+            .Run();
+      }
       c.Prepare(
-           "INSERT INTO tasks (id, job_id, stage, idx, count, status, not_before_ms) "
-           "VALUES (?, ?, ?, ?, ?, 'queued', 0)")
-          .BindAll(NewId("task_"), job, name, i, count)
+           "UPDATE stages SET status = 'queued', tasks = ?, tasks_done = 0, progress = 0 "
+           "WHERE job_id = ? AND name = ?")
+          .BindAll(count, job, name)
           .Run();
+      AddEvent(c, job, "state",
+               Cat("stage ", name, " queued (", count, " task", count == 1 ? "" : "s", ")"), now);
     }
-    c.Prepare(
-         "UPDATE stages SET status = 'queued', tasks = ?, tasks_done = 0, progress = 0 "
-         "WHERE job_id = ? AND name = ?")
-        .BindAll(count, job, name)
-        .Run();
-    AddEvent(c, job, "state",
-             Cat("stage ", name, " queued (", count, " task", count == 1 ? "" : "s", ")"), now);
   }
+  if (reused_any) FinishJobIfDone(c, job, now);
+}
+
+bool Scheduler::ReuseStage(Conn& c, const std::string& job, const std::string& stage,
+                           const nlohmann::json& options, int64_t now) {
+  if (options.contains("reuse") && options["reuse"] == false) return false;
+  const nlohmann::json wanted = options.value(stage, nlohmann::json(nullptr));
+  std::string dataset;
+  {
+    auto d = c.Prepare("SELECT dataset_id FROM jobs WHERE id = ?").BindAll(job);
+    if (!d.Step()) return false;
+    dataset = d.Text(0);
+  }
+  // Newest first; the dataset is immutable once ready, so any earlier job saw the same files.
+  auto candidates = c.Prepare(
+                         "SELECT j.id, j.options_json FROM jobs j JOIN stages s ON s.job_id = j.id "
+                         "WHERE j.dataset_id = ? AND j.id != ? AND s.name = ? AND s.status = "
+                         "'successful' ORDER BY j.created_ms DESC, j.id DESC LIMIT 50")
+                        .BindAll(dataset, job, stage);
+  while (candidates.Step()) {
+    const std::string source = candidates.Text(0);
+    nlohmann::json source_options = nlohmann::json::parse(candidates.Text(1), nullptr, false);
+    if (!source_options.is_object()) continue;
+    if (source_options.value(stage, nlohmann::json(nullptr)) != wanted) continue;
+    // Every file must still be there (an operator may have cleaned the data directory).
+    bool complete = true;
+    int64_t files = 0;
+    {
+      auto a = c.Prepare("SELECT blob_path FROM artifacts WHERE job_id = ? AND stage = ?")
+                   .BindAll(source, stage);
+      while (a.Step()) {
+        ++files;
+        std::error_code ec;
+        if (!std::filesystem::is_regular_file(a.Text(0), ec)) complete = false;
+      }
+    }
+    if (!complete || files == 0) continue;
+    c.Prepare(
+         "INSERT OR REPLACE INTO artifacts (job_id, name, stage, sha256, size, blob_path, "
+         "created_ms) SELECT ?, name, stage, sha256, size, blob_path, ? FROM artifacts WHERE "
+         "job_id = ? AND stage = ?")
+        .BindAll(job, now, source, stage)
+        .Run();
+    const std::string message = Cat("reused from job ", source, " (same dataset and options)");
+    c.Prepare(
+         "UPDATE stages SET status = 'successful', progress = 1, tasks = 0, tasks_done = 0, "
+         "message = ? WHERE job_id = ? AND name = ?")
+        .BindAll(message, job, stage)
+        .Run();
+    AddEvent(c, job, "state", Cat("stage ", stage, " ", message), now);
+    return true;
+  }
+  return false;
+}
+
+bool Scheduler::FinishJobIfDone(Conn& c, const std::string& job, int64_t now) {
+  auto open = c.Prepare(
+                   "SELECT count(*) FROM stages WHERE job_id = ? AND status NOT IN "
+                   "('successful', 'skipped')")
+                  .BindAll(job);
+  if (!open.Step() || open.Int(0) != 0) return false;
+  c.Prepare(
+       "UPDATE jobs SET status = 'successful', progress = 100, message = '', finished_ms = "
+       "?, updated_ms = ? WHERE id = ?")
+      .BindAll(now, now, job)
+      .Run();
+  AddEvent(c, job, "state", "job successful", now);
+  return true;
 }
 
 // Stage progress = mean task progress; job progress = Σ weight · stage progress / Σ weight.
@@ -521,8 +600,15 @@ absl::StatusOr<nlohmann::json> Scheduler::Restart(const std::string& tenant, con
     return absl::OkStatus();
   });
   if (!written.ok()) return written;
-  // The rows are gone; the files of the reset stages are now unreferenced.
+  // The rows are gone; remove the files no other job shares (reused stages share them).
   for (const auto& path : obsolete) {
+    bool shared = true;  // when in doubt, keep the file
+    absl::Status read = store_.Read([&](Conn& c) -> absl::Status {
+      shared =
+          c.Prepare("SELECT 1 FROM artifacts WHERE blob_path = ? LIMIT 1").BindAll(path).Step();
+      return absl::OkStatus();
+    });
+    if (!read.ok() || shared) continue;
     std::error_code ec;
     std::filesystem::remove(path, ec);
   }
@@ -963,18 +1049,7 @@ absl::StatusOr<nlohmann::json> Scheduler::Complete(const std::string& task,
           .Run();
       AddEvent(c, row.job, "state", Cat("stage ", row.stage, " successful"), now);
       QueueReadyStages(c, row.job, now);
-      auto open = c.Prepare(
-                       "SELECT count(*) FROM stages WHERE job_id = ? AND status NOT IN "
-                       "('successful', 'skipped')")
-                      .BindAll(row.job);
-      if (open.Step() && open.Int(0) == 0) {
-        c.Prepare(
-             "UPDATE jobs SET status = 'successful', progress = 100, message = '', finished_ms = "
-             "?, updated_ms = ? WHERE id = ?")
-            .BindAll(now, now, row.job)
-            .Run();
-        AddEvent(c, row.job, "state", "job successful", now);
-      }
+      FinishJobIfDone(c, row.job, now);
     }
     RefreshProgress(c, row.job, now);
     return absl::OkStatus();

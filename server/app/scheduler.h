@@ -102,6 +102,14 @@ class Scheduler {
   void Touch(const std::vector<std::string>& jobs);
   absl::StatusOr<nlohmann::json> RenderStatus(Conn& c, const std::string& job);
   void QueueReadyStages(Conn& c, const std::string& job, int64_t now);
+  // For a stage whose output depends only on the dataset and its own options (StageSpec::
+  // reusable_per_dataset): shares the artifacts of the latest earlier job of the same dataset
+  // that ran it successfully with equal options, and marks the stage successful. False when
+  // there is no such job (or the job asked for {"reuse": false}).
+  bool ReuseStage(Conn& c, const std::string& job, const std::string& stage,
+                  const nlohmann::json& options, int64_t now);
+  // Marks the job successful when every stage is; true if it did.
+  bool FinishJobIfDone(Conn& c, const std::string& job, int64_t now);
   void RefreshProgress(Conn& c, const std::string& job, int64_t now);
   void FailJob(Conn& c, const std::string& job, const std::string& stage,
                const std::string& message, int64_t now);

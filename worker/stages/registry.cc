@@ -38,6 +38,9 @@ StageRegistry BuiltinStages(bool enable_test_stages) {
   StageRegistry registry;
   // A failure here is a programming error in this file; the registry test catches it.
   registry.Register("validate", RunValidateStage).IgnoreError();
+  registry.Register("features", RunFeaturesStage).IgnoreError();
+  registry.Register("match", RunMatchStage).IgnoreError();
+  registry.Register("sfm", RunSfmStage).IgnoreError();
   if (enable_test_stages) registry.Register("testing_sleep", RunTestingSleepStage).IgnoreError();
   return registry;
 }

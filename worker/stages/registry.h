@@ -34,5 +34,9 @@ StageRegistry BuiltinStages(bool enable_test_stages);
 // The stage adapters: map the task directory to the stage's Inputs and Outputs.
 absl::StatusOr<nlohmann::json> RunValidateStage(const core::StageContext& context);
 absl::StatusOr<nlohmann::json> RunTestingSleepStage(const core::StageContext& context);
+// sfm_stages.cc
+absl::StatusOr<nlohmann::json> RunFeaturesStage(const core::StageContext& context);
+absl::StatusOr<nlohmann::json> RunMatchStage(const core::StageContext& context);
+absl::StatusOr<nlohmann::json> RunSfmStage(const core::StageContext& context);
 
 }  // namespace citymesh::stages

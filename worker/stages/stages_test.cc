@@ -17,9 +17,10 @@ using ::testing::ElementsAre;
 using ::testing::HasSubstr;
 
 TEST(StageRegistry, BuiltinStagesAreInThePipeline) {
-  EXPECT_THAT(BuiltinStages(false).Names(), ElementsAre("validate"));
+  EXPECT_THAT(BuiltinStages(false).Names(), ElementsAre("validate", "features", "match", "sfm"));
   StageRegistry with_tests = BuiltinStages(true);
-  EXPECT_THAT(with_tests.Names(), ElementsAre("validate", "testing_sleep"));
+  EXPECT_THAT(with_tests.Names(),
+              ElementsAre("validate", "features", "match", "sfm", "testing_sleep"));
   EXPECT_TRUE(with_tests.Find("testing_sleep")->testing_only);
   for (const std::string& name : with_tests.Names()) {
     EXPECT_NE(api::FindStage(name), nullptr) << name;

@@ -25,6 +25,11 @@ std::optional<Eigen::Vector2d> ProjectWorldPoint(const Intrinsics& intrinsics, c
                                                  const Eigen::Vector3d& world, double min_depth) {
   const Eigen::Vector3d cam = pose.CamFromWorld(world);
   if (!(cam.z() > min_depth)) return std::nullopt;
+  // Beyond the radius where the radial polynomial stops growing, distortion folds far-away
+  // points back into the image: such a point is outside the field of view, not a pixel.
+  const double* p = intrinsics.params;
+  const double r2 = (cam.x() * cam.x() + cam.y() * cam.y()) / (cam.z() * cam.z());
+  if (1 + r2 * (3 * p[4] + r2 * (5 * p[5] + r2 * 7 * p[6])) <= 0.05) return std::nullopt;
   Eigen::Vector2d uv;
   ProjectCamPoint(intrinsics.params, cam.data(), uv.data());
   return uv;

@@ -65,7 +65,8 @@ void ProjectCamPoint(const T* p, const T* cam_point, T* uv) {
   uv[1] = p[1] * yd + p[3];
 }
 
-// Pixel of a world point, or nullopt when the point is not in front of the camera (z ≤ min_depth).
+// Pixel of a world point, or nullopt when the point is not in front of the camera (z ≤ min_depth)
+// or so far outside the field of view that the distortion polynomial folds it back.
 std::optional<Eigen::Vector2d> ProjectWorldPoint(const Intrinsics& intrinsics, const Pose& pose,
                                                  const Eigen::Vector3d& world,
                                                  double min_depth = 1e-6);

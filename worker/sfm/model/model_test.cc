@@ -63,6 +63,13 @@ TEST(Camera, UndistortionInvertsProjectionOverTheWholeImage) {
   }
 }
 
+TEST(Camera, PointsFarOutsideTheFieldOfViewDoNotFoldBackIntoTheImage) {
+  Intrinsics in = DistortedCamera();  // k1 = -0.12: the radial curve turns over near r = 1.7
+  Pose pose;
+  EXPECT_TRUE(ProjectWorldPoint(in, pose, Eigen::Vector3d(0.4, 0.3, 1)).has_value());
+  EXPECT_FALSE(ProjectWorldPoint(in, pose, Eigen::Vector3d(3, 2, 1)).has_value());
+}
+
 TEST(Camera, OpenCvPixelCentresAreHalfAPixelOff) {
   EXPECT_EQ(PixelFromOpenCv(0, 0), Eigen::Vector2d(0.5, 0.5));
   EXPECT_EQ(OpenCvFromPixel({10.5, 3.5}), Eigen::Vector2f(10, 3));
