@@ -11,3 +11,4 @@ python3 "$here/bench_server.py"
 if [ -x "$top/tests/sim/bench_sim.sh" ]; then
   bash "$top/tests/sim/bench_sim.sh" "$build"
 fi
+bash "$here/bench_sfm.sh" "$build"

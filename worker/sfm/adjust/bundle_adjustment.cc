@@ -577,6 +577,9 @@ absl::StatusOr<PassResult> SolvePass(const BundleOptions& options, Reconstructio
   // Solver.
   const int pose_blocks = static_cast<int>(pose_quats.size());
   ceres::Solver::Options solver;
+  // Steps whose linear solve fails (a nearly singular system early on, poses metres off) are
+  // retried with more damping; allow more of them in a row than Ceres' default 5.
+  solver.max_num_consecutive_invalid_steps = 50;
   BundleLinearSolver choice = options.linear_solver;
   if (choice == BundleLinearSolver::kAuto) {
     choice = pose_blocks <= options.dense_schur_max_poses    ? BundleLinearSolver::kDenseSchur

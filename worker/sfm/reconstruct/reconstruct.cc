@@ -111,6 +111,15 @@ absl::StatusOr<SfmStepSummary> AdjustStep(const SfmOptions& options, const std::
   if (!second.ok()) return second.status();
   step.bundle = *second;
   step.bundle.before = first->before;  // the step's "before" is the GNSS start
+  // The adjustment ends with a solve, not a filter: what the last solve left outlying (or
+  // behind a camera) goes now, so the model and its statistics hold only consistent points.
+  FilterSummary last_filter =
+      FilterObservations({.max_reprojection_error_px = options.bundle.filter_max_error_px,
+                          .min_angle_deg = options.retriangulation.min_angle_deg},
+                         rec);
+  step.bundle.filtered.observations_removed += last_filter.observations_removed;
+  step.bundle.filtered.points_removed += last_filter.points_removed;
+  step.bundle.after = ComputeReprojectionStats(rec);
   return step;
 }
 

@@ -55,7 +55,10 @@ struct SfmOptions {
   TriangulationOptions retriangulation = {.max_reprojection_error_px = 4.0, .min_angle_deg = 1.0};
   BundleOptions bundle;  // rig_constraint switched on by default below
 
-  bool cross_platform = true;  // steps 3 (off: the blocks are only tied by priors and GCPs)
+  // Step 3. Off by default for now: on the simulator's tiny block it links no terrestrial image
+  // (its 4 aerial stations see the street only in two nadir images) and costs minutes; the blocks
+  // are then tied by their priors and the GCPs both see.
+  bool cross_platform = false;
   cross::CrossMatchOptions cross;
   RayAlignmentOptions alignment;
   // A terrestrial part needs this many aerial links (with a terrestrial tie point) to be moved.
