@@ -33,8 +33,12 @@ class SfmTinyTest(unittest.TestCase):
         cls.log = run.stdout + run.stderr
         cls.returncode = run.returncode
         summary_path = os.path.join(cls.out, "sfm.json")
-        cls.summary = json.load(open(summary_path)) if os.path.exists(summary_path) else None
-        gsd = json.load(open(os.path.join(BLOCK, "truth", "gsd.json")))
+        cls.summary = None
+        if os.path.exists(summary_path):
+            with open(summary_path) as f:
+                cls.summary = json.load(f)
+        with open(os.path.join(BLOCK, "truth", "gsd.json")) as f:
+            gsd = json.load(f)
         cls.aerial_gsd_m = gsd["aerial"]["nadir_gsd_m"]
 
     @classmethod

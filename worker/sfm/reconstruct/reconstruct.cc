@@ -136,11 +136,19 @@ int RegisterByRig(const SfmOptions& options, Reconstruction& rec, const std::vec
       stations[{image.rig, image.time}].push_back(static_cast<int>(i));
     }
   }
+  // An anchor is a camera of the station registered by its own tie points.
+  std::vector<int> observations(rec.images.size(), 0);
+  for (const Point3D& p : rec.points) {
+    for (const Observation& o : p.track) ++observations[o.image];
+  }
   int added = 0;
   for (const auto& [key, members] : stations) {
     int anchor = -1;
     for (int i : members) {
-      if (rec.images[i].registered && rec.images[i].reason.empty()) anchor = i;
+      if (rec.images[i].registered && observations[i] >= options.min_image_observations &&
+          (anchor < 0 || observations[i] > observations[anchor])) {
+        anchor = i;
+      }
     }
     if (anchor < 0) continue;
     const ReconImage& a = rec.images[anchor];
@@ -155,7 +163,8 @@ int RegisterByRig(const SfmOptions& options, Reconstruction& rec, const std::vec
       image.pose.world_from_cam = a.pose.world_from_cam * anchor_from_cam;
       image.pose.center = a.pose.center + a.pose.world_from_cam * center_in_anchor;
       image.registered = true;
-      image.reason = "registered by rig: " + image.reason;
+      const std::string prefix = "registered by rig: ";
+      if (image.reason.rfind(prefix, 0) != 0) image.reason = prefix + image.reason;
       ++added;
     }
   }
