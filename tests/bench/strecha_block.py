@@ -88,7 +88,8 @@ def main():
     scene = os.path.basename(os.path.normpath(args.scene))
     block = {"format": "citymesh-block/1", "name": scene, "crs": "LOCAL", "sensors": [sensor],
              "images": images, "gcps": []}
-    truth = {"format": "citymesh-truth-cameras/1", "sensors": [sensor], "images": truth_images}
+    truth = {"format": "citymesh-truth-cameras/1", "crs": "LOCAL", "sensors": [sensor],
+             "images": truth_images}
     with open(os.path.join(args.out, "block.json"), "w") as f:
         json.dump(block, f, indent=1)
     with open(os.path.join(args.out, "truth", "cameras.json"), "w") as f:

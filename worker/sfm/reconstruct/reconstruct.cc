@@ -143,13 +143,15 @@ int RegisterByRig(const SfmOptions& options, Reconstruction& rec, const std::vec
   }
   int added = 0;
   for (const auto& [key, members] : stations) {
-    int anchor = -1;
+    int anchor = -1, station_observations = 0;
     for (int i : members) {
-      if (rec.images[i].registered && observations[i] >= options.min_image_observations &&
+      station_observations += observations[i];
+      if (rec.images[i].registered && observations[i] > 0 &&
           (anchor < 0 || observations[i] > observations[anchor])) {
         anchor = i;
       }
     }
+    if (station_observations < options.min_image_observations) anchor = -1;
     if (anchor < 0) continue;
     const ReconImage& a = rec.images[anchor];
     for (int i : members) {
@@ -178,10 +180,26 @@ void DropWeakImages(const SfmOptions& options, Reconstruction& rec, const std::v
   for (const Point3D& p : rec.points) {
     for (const Observation& o : p.track) ++counts[o.image];
   }
+  // With the rig constraint a station's cameras share one pose: what counts is the tie points
+  // of the whole station, not of each camera.
+  std::map<std::pair<std::string, std::string>, int> station_counts;
+  auto station_of = [&](size_t i) { return std::make_pair(rec.images[i].rig, rec.images[i].time); };
+  const bool rigs = options.bundle.rig_constraint;
+  if (rigs) {
+    for (size_t i = 0; i < rec.images.size(); ++i) {
+      if (!rec.images[i].rig.empty() && !rec.images[i].time.empty()) {
+        station_counts[station_of(i)] += counts[i];
+      }
+    }
+  }
   std::set<int> dropped;
   for (size_t i = 0; i < rec.images.size(); ++i) {
     if (!subset[i] || !rec.images[i].registered) continue;
     if (rec.images[i].reason.rfind("registered by rig", 0) == 0) continue;
+    const auto station = station_counts.find(station_of(i));
+    if (station != station_counts.end() && station->second >= options.min_image_observations) {
+      continue;
+    }
     if (counts[i] < options.min_image_observations) {
       rec.images[i].registered = false;
       rec.images[i].reason = absl::StrCat("too few tie points after the ", step, " adjustment (",
