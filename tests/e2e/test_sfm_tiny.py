@@ -65,7 +65,7 @@ class SfmTinyTest(unittest.TestCase):
         self.assertIsNotNone(self.summary, self.log[-4000:])
         for platform, count in self.summary["images_by_platform"].items():
             registered = self.summary["registered_by_platform"][platform]
-            # Goal 99 %; the guard leaves room for run-to-run differences of RANSAC.
+            # Goal 99 %; the guard leaves room for run-to-run differences (2-thread Ceres).
             self.assertGreaterEqual(registered, 0.95 * count,
                                     (platform, self.summary["unregistered"]))
         self.assertLessEqual(self.summary["reprojection_rmse_px"], 0.8)
