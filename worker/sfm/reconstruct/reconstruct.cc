@@ -565,41 +565,44 @@ absl::StatusOr<SfmSummary> RunSfm(const SfmOptions& options, const SfmInputs& in
   };
   if (absl::Status s = save_step("initial"); !s.ok()) return s;
 
+  // Steps 1 and 2: one block alone (images of `subset`, its own pairs), georeferenced by the GCPs
+  // when asked; returns the block's tie points.
+  auto adjust_block = [&](const std::string& name, const std::vector<bool>& subset,
+                          const std::vector<PairMatches>& pairs, double begin, double end,
+                          bool georeference) -> absl::StatusOr<std::vector<Point3D>> {
+    SubProgress step_progress(progress, begin, end);
+    step_progress.Report(0, "adjusting the " + name + " block");
+    SubsetScope scope(rec, subset);
+    absl::StatusOr<SfmStepSummary> step =
+        AdjustStep(options, name, rec, pairs, features, step_progress);
+    if (!step.ok()) return step.status();
+    DropWeakImages(options, rec, subset, name);
+    summary.registered_by_rig += RegisterByRig(options, rec, subset);
+    summary.steps.push_back(std::move(*step));
+    WritePartialSummary(inputs, summary);
+    if (georeference) {
+      if (absl::Status s = Georeference(options, rec, summary, step_progress); !s.ok()) return s;
+    }
+    return scope.TakePoints();
+  };
+
   // 1. Aerial block alone.
   std::vector<Point3D> aerial_points;
   if (has_aerial) {
-    SubProgress step_progress(progress, 0.02, 0.25);
-    step_progress.Report(0, "adjusting the aerial block");
-    SubsetScope scope(rec, aerial);
-    absl::StatusOr<SfmStepSummary> step =
-        AdjustStep(options, "aerial", rec, aerial_pairs, features, step_progress);
-    if (!step.ok()) return step.status();
-    DropWeakImages(options, rec, aerial, "aerial");
-    summary.registered_by_rig += RegisterByRig(options, rec, aerial);
-    summary.steps.push_back(std::move(*step));
-    WritePartialSummary(inputs, summary);
-    if (absl::Status s = Georeference(options, rec, summary, step_progress); !s.ok()) return s;
-    aerial_points = scope.TakePoints();
+    absl::StatusOr<std::vector<Point3D>> points =
+        adjust_block("aerial", aerial, aerial_pairs, 0.02, 0.25, /*georeference=*/true);
+    if (!points.ok()) return points.status();
+    aerial_points = std::move(*points);
   }
   if (absl::Status s = save_step("aerial"); !s.ok()) return s;
 
-  // 2. Terrestrial block alone.
+  // 2. Terrestrial block alone; georeferenced here only when there is no aerial block.
   std::vector<Point3D> terrestrial_points;
   if (has_terrestrial) {
-    SubProgress step_progress(progress, 0.25, 0.5);
-    step_progress.Report(0, "adjusting the terrestrial block");
-    SubsetScope scope(rec, terrestrial);
-    absl::StatusOr<SfmStepSummary> step =
-        AdjustStep(options, "terrestrial", rec, terrestrial_pairs, features, step_progress);
-    if (!step.ok()) return step.status();
-    DropWeakImages(options, rec, terrestrial, "terrestrial");
-    summary.registered_by_rig += RegisterByRig(options, rec, terrestrial);
-    summary.steps.push_back(std::move(*step));
-    WritePartialSummary(inputs, summary);
-    if (!has_aerial) {
-      if (absl::Status s = Georeference(options, rec, summary, step_progress); !s.ok()) return s;
-    }
-    terrestrial_points = scope.TakePoints();
+    absl::StatusOr<std::vector<Point3D>> points = adjust_block(
+        "terrestrial", terrestrial, terrestrial_pairs, 0.25, 0.5, /*georeference=*/!has_aerial);
+    if (!points.ok()) return points.status();
+    terrestrial_points = std::move(*points);
   }
   if (absl::Status s = save_step("terrestrial"); !s.ok()) return s;
 
