@@ -22,6 +22,17 @@ constexpr double kDegToRad = M_PI / 180.0;
 // ---------------------------------------------------------------- cost functors
 // Quaternions are Ceres' [w, x, y, z], unit norm (kept by QuaternionManifold).
 
+// (projection of a camera-axes point − measured pixel) / σ: the residual of both tie-point
+// costs below.
+template <typename T>
+void WhitenedReprojection(const T* k, const T* cam, const Eigen::Vector2d& uv, double inv_sigma,
+                          T* r) {
+  T uv_proj[2];
+  ProjectCamPoint(k, cam, uv_proj);
+  r[0] = (uv_proj[0] - T(uv.x())) * T(inv_sigma);
+  r[1] = (uv_proj[1] - T(uv.y())) * T(inv_sigma);
+}
+
 struct ReprojectionCost {
   // Blocks: cam_from_world q (4), centre (3), intrinsics (9), point (3).
   ReprojectionCost(const Eigen::Vector2d& uv, double inv_sigma) : uv(uv), inv_sigma(inv_sigma) {}
@@ -30,10 +41,7 @@ struct ReprojectionCost {
     const T d[3] = {x[0] - center[0], x[1] - center[1], x[2] - center[2]};
     T cam[3];
     ceres::UnitQuaternionRotatePoint(q_cw, d, cam);
-    T uv_proj[2];
-    ProjectCamPoint(k, cam, uv_proj);
-    r[0] = (uv_proj[0] - T(uv.x())) * T(inv_sigma);
-    r[1] = (uv_proj[1] - T(uv.y())) * T(inv_sigma);
+    WhitenedReprojection(k, cam, uv, inv_sigma, r);
     return true;
   }
   static ceres::CostFunction* Create(const Eigen::Vector2d& uv, double inv_sigma) {
@@ -57,10 +65,7 @@ struct RigReprojectionCost {
     const T e[3] = {rig[0] - c_in_rig[0], rig[1] - c_in_rig[1], rig[2] - c_in_rig[2]};
     T cam[3];
     ceres::UnitQuaternionRotatePoint(q_cr, e, cam);
-    T uv_proj[2];
-    ProjectCamPoint(k, cam, uv_proj);
-    r[0] = (uv_proj[0] - T(uv.x())) * T(inv_sigma);
-    r[1] = (uv_proj[1] - T(uv.y())) * T(inv_sigma);
+    WhitenedReprojection(k, cam, uv, inv_sigma, r);
     return true;
   }
   static ceres::CostFunction* Create(const Eigen::Vector2d& uv, double inv_sigma) {

@@ -9,26 +9,13 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "worker/sfm/features/test_texture.h"
+
 namespace citymesh::sfm {
 namespace {
 namespace fs = std::filesystem;
 
-// Band-limited random texture: noise blurred at several scales, so SIFT finds blobs everywhere.
-cv::Mat Texture(int width, int height, int seed) {
-  cv::RNG rng(seed);
-  cv::Mat sum(height, width, CV_32F, cv::Scalar(0));
-  for (double sigma : {1.5, 4.0, 10.0}) {
-    cv::Mat noise(height, width, CV_32F);
-    rng.fill(noise, cv::RNG::NORMAL, 0, 1);
-    cv::GaussianBlur(noise, noise, cv::Size(), sigma);
-    cv::normalize(noise, noise, 0, 1, cv::NORM_MINMAX);
-    sum += noise;
-  }
-  cv::Mat out;
-  cv::normalize(sum, sum, 0, 255, cv::NORM_MINMAX);
-  sum.convertTo(out, CV_8U);
-  return out;
-}
+using testing::Texture;
 
 TEST(FeaturesOptions, CheckNamesTheField) {
   FeaturesOptions options;

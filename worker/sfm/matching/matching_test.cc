@@ -14,6 +14,7 @@
 #include <set>
 
 #include "worker/sfm/features/features.h"
+#include "worker/sfm/features/test_texture.h"
 #include "worker/sfm/matching/match.h"
 #include "worker/sfm/matching/match_pair.h"
 #include "worker/sfm/matching/pairs.h"
@@ -26,21 +27,8 @@ namespace fs = std::filesystem;
 // A small piecewise-planar scene rendered by ray casting: ground z = 0, wall y = 10 (x ≤ 8) and
 // wall x = 8 (y ≤ 10), each with its own band-limited random texture at 2 cm per texel.
 
-cv::Mat Texture(int size, int seed) {
-  cv::RNG rng(seed);
-  cv::Mat sum(size, size, CV_32F, cv::Scalar(0));
-  for (double sigma : {1.5, 4.0, 12.0}) {
-    cv::Mat noise(size, size, CV_32F);
-    rng.fill(noise, cv::RNG::NORMAL, 0, 1);
-    cv::GaussianBlur(noise, noise, cv::Size(), sigma);
-    cv::normalize(noise, noise, 0, 1, cv::NORM_MINMAX);
-    sum += noise;
-  }
-  cv::Mat out;
-  cv::normalize(sum, sum, 0, 255, cv::NORM_MINMAX);
-  sum.convertTo(out, CV_8U);
-  return out;
-}
+// Square texture, coarsest scale 12 px.
+cv::Mat Texture(int size, int seed) { return testing::Texture(size, size, seed, {1.5, 4.0, 12.0}); }
 
 struct Scene {
   std::vector<cv::Mat> textures = {Texture(1024, 11), Texture(1024, 12), Texture(1024, 13)};
