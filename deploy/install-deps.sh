@@ -16,7 +16,7 @@ packages=(
   libproj-dev proj-bin proj-data libembree-dev
   # the small kept libraries (DESIGN.md §6)
   libabsl-dev libcli11-dev libspdlog-dev libfmt-dev libvalijson-dev libarchive-dev libssl-dev
-  libtbb-dev libtinygltf-dev libstb-dev libexiv2-dev
+  libtbb-dev libtinygltf-dev libstb-dev libexiv2-dev libnanoflann-dev
   # tests and benchmarks
   libgtest-dev libgmock-dev libbenchmark-dev wrk curl jq zip unzip tar python3
   # the SfM baseline of the benchmarks and the COLMAP-model test (model_analyzer)

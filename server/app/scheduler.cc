@@ -19,14 +19,24 @@ absl::Status JobNotFound(const std::string& job) {
   return HttpError(404, "not-found", Cat("no job '", job, "'"), "jobID");
 }
 
-// Number of tasks a stage fans out into. Only testing_sleep fans out today; later stages
-// (dense per view group, texture per tile) add their rule here.
-int TaskCount(const std::string& stage, const nlohmann::json& options) {
-  if (stage == "testing_sleep") {
-    const auto& testing = options.value("testing", nlohmann::json::object());
-    if (testing.is_object() && testing.contains("tasks") && testing["tasks"].is_number_integer()) {
-      return std::clamp(testing["tasks"].get<int>(), 1, 1000);
+// Number of tasks a stage fans out into. `image_count` is the number of images in the
+// dataset's manifest (only asked for by the stages that fan out per view group).
+int TaskCount(const std::string& stage, const nlohmann::json& options,
+              const std::function<int()>& image_count) {
+  const auto integer_member = [&](const char* member, const char* field) -> std::optional<int> {
+    const auto& object = options.value(member, nlohmann::json::object());
+    if (object.is_object() && object.contains(field) && object[field].is_number_integer()) {
+      return object[field].get<int>();
     }
+    return std::nullopt;
+  };
+  if (stage == "testing_sleep") return std::clamp(integer_member("testing", "tasks").value_or(1), 1, 1000);
+  if (stage == "dense") {
+    // One task per group of reference views (worker/dense/stereo: task i takes the registered
+    // views r with r % count == i), so a task's time and memory do not grow with the block.
+    if (std::optional<int> tasks = integer_member("dense", "tasks")) return std::clamp(*tasks, 1, 1000);
+    const int per_task = std::max(1, integer_member("dense", "views_per_task").value_or(24));
+    return std::clamp((image_count() + per_task - 1) / per_task, 1, 1000);
   }
   return 1;
 }
@@ -180,6 +190,16 @@ absl::StatusOr<nlohmann::json> Scheduler::Submit(const std::string& tenant,
   return Status(tenant, job);
 }
 
+int Scheduler::ManifestImageCount(Conn& c, const std::string& job) {
+  auto j = c.Prepare("SELECT dataset_id FROM jobs WHERE id = ?").BindAll(job);
+  if (!j.Step()) return 1;
+  absl::StatusOr<std::string> text = ReadFileToString(layout_.DatasetFile(j.Text(0), "block.json"));
+  if (!text.ok()) return 1;
+  nlohmann::json block = nlohmann::json::parse(*text, nullptr, false);
+  if (!block.is_object() || !block.contains("images") || !block["images"].is_array()) return 1;
+  return std::max<int>(1, static_cast<int>(block["images"].size()));
+}
+
 // Stages whose dependencies (those that are part of this job) all succeeded get their tasks.
 void Scheduler::QueueReadyStages(Conn& c, const std::string& job, int64_t now) {
   std::map<std::string, std::string> status_of;
@@ -217,7 +237,7 @@ void Scheduler::QueueReadyStages(Conn& c, const std::string& job, int64_t now) {
         continue;
       }
       status = "queued";
-      int count = TaskCount(name, options);
+      int count = TaskCount(name, options, [&] { return ManifestImageCount(c, job); });
       for (int i = 0; i < count; ++i) {
         c.Prepare(
              "INSERT INTO tasks (id, job_id, stage, idx, count, status, not_before_ms) "
@@ -775,9 +795,18 @@ absl::StatusOr<std::optional<nlohmann::json>> Scheduler::Lease(const nlohmann::j
       }
     }
     {
-      auto a = c.Prepare("SELECT name, sha256, size FROM artifacts WHERE job_id = ? ORDER BY name")
+      // Only the artifacts of the stages this one reads (api/pipeline.h depends_on): a mesh
+      // task need not download every depth map and features file of the job.
+      const api::StageSpec* spec = api::FindStage(task.stage);
+      std::set<std::string> wanted;
+      if (spec != nullptr) {
+        for (std::string_view dep : spec->depends_on) wanted.insert(std::string(dep));
+      }
+      auto a = c.Prepare("SELECT name, sha256, size, stage FROM artifacts WHERE job_id = ? "
+                         "ORDER BY name")
                    .BindAll(task.job);
       while (a.Step()) {
+        if (spec != nullptr && !wanted.count(a.Text(3))) continue;
         std::string name = "artifacts/" + a.Text(0);
         inputs.push_back({{"name", name},
                           {"href", base + api::EncodeUrlPath(name)},

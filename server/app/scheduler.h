@@ -102,6 +102,8 @@ class Scheduler {
   void Touch(const std::vector<std::string>& jobs);
   absl::StatusOr<nlohmann::json> RenderStatus(Conn& c, const std::string& job);
   void QueueReadyStages(Conn& c, const std::string& job, int64_t now);
+  // Number of images in the job's dataset manifest (block.json); 1 when it cannot be read.
+  int ManifestImageCount(Conn& c, const std::string& job);
   // For a stage whose output depends only on the dataset and its own options (StageSpec::
   // reusable_per_dataset): shares the artifacts of the latest earlier job of the same dataset
   // that ran it successfully with equal options, and marks the stage successful. False when

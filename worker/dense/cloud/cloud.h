@@ -1,0 +1,55 @@
+// The dense point cloud that the fuse stage writes and the mesh stage reads (DESIGN.md §4 result
+// `dense.ply`), and the triangle mesh of the mesh stage (`mesh.ply`), with their PLY files.
+//
+// Both are in the job's LOCAL frame (block CRS = local + sfm/origin.json), so float coordinates
+// keep millimetres. A point carries what the paper's fusion needs downstream: the normal (Poisson
+// needs oriented normals), the colour, the platform that measured it and σ, the standard
+// deviation of its depth in metres (the redundancy test keeps the smaller σ).
+#pragma once
+
+#include <Eigen/Core>
+#include <array>
+#include <cstdint>
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "api/block.h"
+
+namespace citymesh::dense {
+
+struct CloudPoint {
+  Eigen::Vector3f position = Eigen::Vector3f::Zero();  // local frame, metres
+  Eigen::Vector3f normal = Eigen::Vector3f::Zero();    // unit, towards the cameras; 0 = unknown
+  std::array<uint8_t, 3> rgb = {128, 128, 128};
+  api::Platform platform = api::Platform::kAerial;
+  float sigma_m = 0;  // σ of the depth measurement; 0 = unknown
+};
+
+struct DenseCloud {
+  std::vector<CloudPoint> points;
+  std::vector<std::string> comments;  // written as PLY comments
+};
+
+// Binary little-endian PLY: float x y z nx ny nz, uchar red green blue platform (0 aerial,
+// 1 mms, 2 backpack), float sigma.
+absl::Status WriteCloudPly(const std::filesystem::path& path, const DenseCloud& cloud);
+// Needs x y z; normal, colour, platform and sigma are read when present (any numeric type), so
+// clouds from other tools load too. A platform value outside 0..2 is an error naming the file.
+absl::StatusOr<DenseCloud> ReadCloudPly(const std::filesystem::path& path);
+
+struct TriangleMesh {
+  std::vector<Eigen::Vector3d> vertices;  // local frame unless a comment says otherwise
+  std::vector<std::array<uint32_t, 3>> faces;
+  std::vector<std::string> comments;
+};
+
+// Binary PLY with float x y z (local frame) or, with `double_precision`, double x y z (for block
+// CRS coordinates, DESIGN.md §4), and a triangle face list.
+absl::Status WriteMeshPly(const std::filesystem::path& path, const TriangleMesh& mesh,
+                          bool double_precision = false);
+absl::StatusOr<TriangleMesh> ReadMeshPly(const std::filesystem::path& path);
+
+}  // namespace citymesh::dense
