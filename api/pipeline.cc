@@ -19,6 +19,10 @@ const std::vector<StageSpec>& PipelineStages() {
        .reusable_per_dataset = true},
       {.name = "match", .depends_on = {"features"}, .cost_weight = 5, .testing_only = false},
       {.name = "sfm", .depends_on = {"features", "match"}, .cost_weight = 6, .testing_only = false},
+      // Fans out into one task per group of reference views (server: TaskCount).
+      {.name = "dense", .depends_on = {"sfm"}, .cost_weight = 12, .testing_only = false},
+      {.name = "fuse", .depends_on = {"dense"}, .cost_weight = 3, .testing_only = false},
+      {.name = "mesh", .depends_on = {"fuse"}, .cost_weight = 4, .testing_only = false},
       // Scheduler tests only: sleeps, fails, crashes or allocates on request (job option
       // "testing"), optionally fanned out into several tasks.
       {.name = "testing_sleep", .depends_on = {"validate"}, .cost_weight = 1, .testing_only = true},

@@ -12,3 +12,4 @@ if [ -x "$top/tests/sim/bench_sim.sh" ]; then
   bash "$top/tests/sim/bench_sim.sh" "$build"
 fi
 bash "$here/bench_sfm.sh" "$build"
+bash "$here/bench_dense.sh" "$build"

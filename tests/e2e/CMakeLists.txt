@@ -20,4 +20,4 @@ function(add_citymesh_e2e_test name)
     FIXTURES_REQUIRED tiny_block ENVIRONMENT "${e2e_env}")
 endfunction()
 
-add_citymesh_e2e_test(sfm_tiny)
+add_citymesh_e2e_test(pipeline_tiny)

@@ -38,5 +38,9 @@ absl::StatusOr<nlohmann::json> RunTestingSleepStage(const core::StageContext& co
 absl::StatusOr<nlohmann::json> RunFeaturesStage(const core::StageContext& context);
 absl::StatusOr<nlohmann::json> RunMatchStage(const core::StageContext& context);
 absl::StatusOr<nlohmann::json> RunSfmStage(const core::StageContext& context);
+// dense_stages.cc
+absl::StatusOr<nlohmann::json> RunDenseStage(const core::StageContext& context);
+absl::StatusOr<nlohmann::json> RunFuseStage(const core::StageContext& context);
+absl::StatusOr<nlohmann::json> RunMeshStage(const core::StageContext& context);
 
 }  // namespace citymesh::stages

@@ -9,28 +9,9 @@
 #include "worker/sfm/reconstruct/reconstruct.h"
 #include "worker/stages/job_options.h"
 #include "worker/stages/registry.h"
+#include "worker/stages/stage_io.h"
 
 namespace citymesh::stages {
-namespace {
-
-absl::StatusOr<api::Block> ReadBlock(const core::TaskDir& dir) {
-  absl::StatusOr<std::string> text =
-      core::ReadFileToString(dir.inputs_dir() / "dataset" / "block.json");
-  if (!text.ok()) return text.status();
-  return api::ParseBlockText(*text);
-}
-
-// Writes the stage's summary as an artifact too, so users can read it with the results.
-absl::StatusOr<nlohmann::json> WriteSummaryArtifact(const core::TaskDir& dir,
-                                                    const std::string& name,
-                                                    nlohmann::json summary) {
-  absl::StatusOr<std::filesystem::path> output = dir.OutputPath(name);
-  if (!output.ok()) return output.status();
-  if (absl::Status s = core::WriteFileAtomically(*output, summary.dump(2)); !s.ok()) return s;
-  return summary;
-}
-
-}  // namespace
 
 absl::StatusOr<nlohmann::json> RunFeaturesStage(const core::StageContext& context) {
   sfm::FeaturesOptions options;
@@ -48,7 +29,7 @@ absl::StatusOr<nlohmann::json> RunFeaturesStage(const core::StageContext& contex
                           .Finish();
   if (!read.ok()) return read;
   if (absl::Status s = options.Check(); !s.ok()) return absl::InvalidArgumentError(s.message());
-  absl::StatusOr<api::Block> block = ReadBlock(context.dir);
+  absl::StatusOr<api::Block> block = ReadTaskBlock(context.dir);
   if (!block.ok()) return block.status();
   sfm::FeaturesInputs inputs{.block = &*block,
                              .dataset_dir = context.dir.inputs_dir() / "dataset",
@@ -76,7 +57,7 @@ absl::StatusOr<nlohmann::json> RunMatchStage(const core::StageContext& context) 
           .Finish();
   if (!read.ok()) return read;
   if (absl::Status s = options.Check(); !s.ok()) return absl::InvalidArgumentError(s.message());
-  absl::StatusOr<api::Block> block = ReadBlock(context.dir);
+  absl::StatusOr<api::Block> block = ReadTaskBlock(context.dir);
   if (!block.ok()) return block.status();
   sfm::MatchInputs inputs{.block = &*block,
                           .features_dir = context.dir.inputs_dir() / "artifacts",
@@ -105,7 +86,7 @@ absl::StatusOr<nlohmann::json> RunSfmStage(const core::StageContext& context) {
                           .Finish();
   if (!read.ok()) return read;
   if (absl::Status s = options.Check(); !s.ok()) return absl::InvalidArgumentError(s.message());
-  absl::StatusOr<api::Block> block = ReadBlock(context.dir);
+  absl::StatusOr<api::Block> block = ReadTaskBlock(context.dir);
   if (!block.ok()) return block.status();
   sfm::SfmInputs inputs{.block = &*block,
                         .dataset_dir = context.dir.inputs_dir() / "dataset",

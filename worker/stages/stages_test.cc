@@ -17,10 +17,11 @@ using ::testing::ElementsAre;
 using ::testing::HasSubstr;
 
 TEST(StageRegistry, BuiltinStagesAreInThePipeline) {
-  EXPECT_THAT(BuiltinStages(false).Names(), ElementsAre("validate", "features", "match", "sfm"));
+  EXPECT_THAT(BuiltinStages(false).Names(),
+              ElementsAre("validate", "features", "match", "sfm", "dense", "fuse", "mesh"));
   StageRegistry with_tests = BuiltinStages(true);
-  EXPECT_THAT(with_tests.Names(),
-              ElementsAre("validate", "features", "match", "sfm", "testing_sleep"));
+  EXPECT_THAT(with_tests.Names(), ElementsAre("validate", "features", "match", "sfm", "dense",
+                                              "fuse", "mesh", "testing_sleep"));
   EXPECT_TRUE(with_tests.Find("testing_sleep")->testing_only);
   for (const std::string& name : with_tests.Names()) {
     EXPECT_NE(api::FindStage(name), nullptr) << name;

@@ -1,10 +1,10 @@
-"""End-to-end: the tiny simulated block (aerial oblique rig, MMS, backpack) through validate,
-features, match and sfm with `citymesh run`, scored against the simulator's truth.
+"""End-to-end: the tiny simulated block (aerial oblique rig, MMS, backpack) through every stage
+of a default job (validate, features, match, sfm, dense, fuse, mesh) with `citymesh run`, scored
+against the simulator's truth.
 
 The assertions are what the pipeline achieves today on this block, as regression guards; the
-issue's goals (issue 4, "Must show": centres ≤ 0.5 aerial GSD on every platform, rotations
-≤ 0.05°, check points ≤ 1 GSD, 95 % of terrestrial images tied to aerial ones) are printed as
-JSON next to them and are not all met yet."""
+issues' goals (issue 4 and issue 5, "Must show") are printed as JSON next to them and are not
+all met yet."""
 import json
 import os
 import re
@@ -23,12 +23,12 @@ def score(poses, truth):
     return json.loads(out)["platforms"]
 
 
-class SfmTinyTest(unittest.TestCase):
+class PipelineTinyTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
-        cls.out = tempfile.mkdtemp(prefix="citymesh-e2e-sfm-")
+        cls.out = tempfile.mkdtemp(prefix="citymesh-e2e-pipeline-")
         run = subprocess.run([os.path.join(BIN, "citymesh"), "run", BLOCK, "--out", cls.out,
-                              "--stages", "validate,features,match,sfm"],
+                              "--workers", "2"],
                              capture_output=True, text=True, timeout=1100)
         cls.log = run.stdout + run.stderr
         cls.returncode = run.returncode
@@ -40,16 +40,27 @@ class SfmTinyTest(unittest.TestCase):
         with open(os.path.join(BLOCK, "truth", "gsd.json")) as f:
             gsd = json.load(f)
         cls.aerial_gsd_m = gsd["aerial"]["nadir_gsd_m"]
+        cls.dense_score = None
+        origin = os.path.join(cls.out, "sfm", "origin.json")
+        cloud, mesh = os.path.join(cls.out, "dense.ply"), os.path.join(cls.out, "mesh.ply")
+        if all(os.path.exists(p) for p in (origin, cloud, mesh)):
+            cls.dense_score = json.loads(subprocess.run(
+                [os.path.join(BIN, "citymesh-dense-score"), "--block", BLOCK, "--origin", origin,
+                 "--cloud", cloud, "--mesh", mesh],
+                check=True, capture_output=True, text=True, timeout=600).stdout)
 
     @classmethod
     def tearDownClass(cls):
         shutil.rmtree(cls.out, ignore_errors=True)
 
-    def test_job_succeeds_with_the_colmap_model(self):
+    def test_job_succeeds_with_the_colmap_model_cloud_and_mesh(self):
         self.assertEqual(self.returncode, 0, self.log[-4000:])
         for name in ("cameras.txt", "images.txt", "points3D.txt", "origin.json",
                      "image_sigma.json"):
             self.assertTrue(os.path.exists(os.path.join(self.out, "sfm", name)), name)
+        for name in ("dense.ply", "fuse.json", "mesh.ply", "mesh_lod1.ply", "mesh.json"):
+            self.assertTrue(os.path.exists(os.path.join(self.out, name)), name)
+        self.assertTrue(os.path.isdir(os.path.join(self.out, "depth")))
 
     def test_colmap_opens_the_model(self):
         if not os.path.exists("/usr/bin/colmap"):
@@ -95,6 +106,35 @@ class SfmTinyTest(unittest.TestCase):
         self.assertLessEqual(4 * final["mms"]["center_rmse_m"], initial["mms"]["center_rmse_m"],
                              (final["mms"], initial["mms"]))
 
+
+    def test_dense_cloud_and_mesh_against_truth(self):
+        self.assertIsNotNone(self.dense_score, self.log[-4000:])
+        cloud, mesh = self.dense_score["cloud"], self.dense_score["mesh"]
+        with open(os.path.join(self.out, "fuse.json")) as f:
+            fuse = json.load(f)
+        goals = {
+            "cloud_median_over_platform_gsd": {
+                p: cloud["per_platform"][p]["median_over_gsd"] for p in ("aerial", "mms", "backpack")},
+            "cloud_median_goal_over_gsd": 0.5,
+            "lidar_within_5cm_of_cloud": {
+                r: cloud["lidar_coverage"][r]["covered_fraction"] for r in ("alley", "facade")},
+            "lidar_within_5cm_goal": 0.9,
+            "lidar_to_mesh_mean_m": {
+                r: mesh["lidar_to_mesh"][r]["mean_m"] for r in ("alley", "facade")},
+            "lidar_to_mesh_goal_m": 0.05,
+            "mesh_area_ratio": mesh["area_ratio"], "mesh_area_ratio_goal": 1.3,
+            "fuse_removed": fuse["removed"],
+        }
+        print(json.dumps({"dense_tiny_vs_issue_goals": goals}))
+        # Regression guards: every platform contributes points (backpack depth maps are still
+        # nearly empty: side cameras close to the alley walls barely overlap), the aerial points
+        # lie within one aerial GSD of the true surface (median), and the trimmed mesh adds no
+        # bubble.
+        for platform, least in (("aerial", 1000), ("mms", 1000), ("backpack", 20)):
+            self.assertGreaterEqual(cloud["per_platform"][platform]["points"], least, platform)
+        self.assertLessEqual(cloud["per_platform"]["aerial"]["median_over_gsd"], 1.0, cloud)
+        self.assertGreater(mesh["faces"], 1000, mesh)
+        self.assertLessEqual(mesh["area_ratio"], 1.3, mesh)
 
 if __name__ == "__main__":
     unittest.main()

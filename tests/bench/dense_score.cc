@@ -1,0 +1,178 @@
+// citymesh-dense-score: accuracy of a fused cloud and a mesh against a simulated block's truth
+// (issue [D] "Must show"), as one JSON object.
+//
+//   citymesh-dense-score --block BLOCK_DIR --origin RESULT/sfm/origin.json
+//                        [--cloud RESULT/dense.ply] [--mesh RESULT/mesh.ply]
+//
+// Cloud: per platform, the unsigned distance of the fused points to the true surface
+// (truth/mesh.ply) — median, P90, the count farther than 0.25 m, and the median over the platform's GSD (truth/gsd.json: aerial
+// nadir GSD, terrestrial GSD at 10 m) — and, per report region of the block, the share of
+// reference LiDAR points within 5 cm of a fused point.
+// Mesh: per region, the unsigned distance from the reference LiDAR points to the mesh (mean,
+// median, P90), and the mesh area inside the block (the union box of its regions, which is where
+// the truth is complete) over the true area there.
+// Clouds and meshes are in the job's local frame; --origin moves them into block coordinates.
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <fstream>
+#include <iostream>
+
+#include "absl/status/statusor.h"
+#include "nlohmann/json.hpp"
+#include "worker/dense/cloud/cloud.h"
+#include "worker/dense/cloud/ply.h"
+#include "worker/dense/cloud/point_index.h"
+#include "worker/evaluate/surface_distance.h"
+
+namespace {
+
+using citymesh::dense::TriangleMesh;
+using citymesh::evaluate::AxisBox;
+
+template <typename T>
+T OrDie(absl::StatusOr<T> value) {
+  if (!value.ok()) throw std::runtime_error(std::string(value.status().message()));
+  return std::move(*value);
+}
+
+nlohmann::json ReadJson(const std::filesystem::path& path) {
+  std::ifstream in(path);
+  if (!in) throw std::runtime_error("cannot read " + path.string());
+  return nlohmann::json::parse(in);
+}
+
+Eigen::Vector3d Vec(const nlohmann::json& j) {
+  return {j.at(0).get<double>(), j.at(1).get<double>(), j.at(2).get<double>()};
+}
+
+struct Region {
+  std::string name;
+  AxisBox box;
+  bool Contains(const Eigen::Vector3d& p) const {
+    return (p.array() >= box.min.array()).all() && (p.array() <= box.max.array()).all();
+  }
+};
+
+double Quantile(std::vector<double> values, double q) {
+  if (values.empty()) return 0;
+  const size_t k = std::min(values.size() - 1, static_cast<size_t>(q * values.size()));
+  std::nth_element(values.begin(), values.begin() + k, values.end());
+  return values[k];
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app("accuracy of a fused cloud and a mesh against a simulated block's truth, as JSON");
+  std::string block_dir, origin_file, cloud_file, mesh_file;
+  double coverage_m = 0.05;
+  app.add_option("--block", block_dir, "simulated block folder (block.json, truth/, reference/)")
+      ->required();
+  app.add_option("--origin", origin_file, "sfm/origin.json of the result")->required();
+  app.add_option("--cloud", cloud_file, "fused cloud (dense.ply)");
+  app.add_option("--mesh", mesh_file, "mesh (mesh.ply)");
+  app.add_option("--coverage-m", coverage_m, "LiDAR coverage distance (default 0.05 m)");
+  CLI11_PARSE(app, argc, argv);
+  try {
+    const std::filesystem::path block(block_dir);
+    const Eigen::Vector3d origin = Vec(ReadJson(origin_file).at("origin"));
+    const nlohmann::json block_json = ReadJson(block / "block.json");
+    const nlohmann::json gsd = ReadJson(block / "truth" / "gsd.json");
+    std::vector<Region> regions;
+    AxisBox extent{Eigen::Vector3d::Constant(1e300), Eigen::Vector3d::Constant(-1e300)};
+    for (const auto& r : block_json.value("regions", nlohmann::json::array())) {
+      Region region{r.at("name").get<std::string>(), {Vec(r.at("min")), Vec(r.at("max"))}};
+      extent.min = extent.min.cwiseMin(region.box.min);
+      extent.max = extent.max.cwiseMax(region.box.max);
+      regions.push_back(region);
+    }
+    const TriangleMesh truth = OrDie(citymesh::dense::ReadMeshPly(block / "truth" / "mesh.ply"));
+    const citymesh::dense::PlyTable lidar_table =
+        OrDie(citymesh::dense::ReadPly(block / "reference" / "lidar.ply"));
+    std::vector<Eigen::Vector3d> lidar(lidar_table.num_vertices);
+    for (size_t i = 0; i < lidar.size(); ++i) {
+      lidar[i] = {lidar_table.vertex.at("x")[i], lidar_table.vertex.at("y")[i],
+                  lidar_table.vertex.at("z")[i]};
+    }
+    nlohmann::json out = {{"block", block.filename().string()}};
+
+    if (!cloud_file.empty()) {
+      const citymesh::dense::DenseCloud cloud = OrDie(citymesh::dense::ReadCloudPly(cloud_file));
+      std::vector<Eigen::Vector3d> points;
+      for (const auto& p : cloud.points) points.push_back(p.position.cast<double>() + origin);
+      const std::vector<double> distances =
+          OrDie(citymesh::evaluate::PointToMeshDistances(points, truth));
+      nlohmann::json per_platform = nlohmann::json::object();
+      const char* names[3] = {"aerial", "mms", "backpack"};
+      for (int k = 0; k < 3; ++k) {
+        std::vector<double> d;
+        for (size_t i = 0; i < points.size(); ++i) {
+          if (static_cast<int>(cloud.points[i].platform) == k) d.push_back(distances[i]);
+        }
+        const double platform_gsd = k == 0 ? gsd.at("aerial").at("nadir_gsd_m").get<double>()
+                                           : gsd.at(names[k]).at("gsd_m_at_10m").get<double>();
+        const double median = Quantile(d, 0.5);
+        const int64_t far = std::count_if(d.begin(), d.end(), [](double v) { return v > 0.25; });
+        per_platform[names[k]] = {{"points", d.size()},
+                                  {"farther_than_0_25m", far},
+                                  {"median_m", median},
+                                  {"p90_m", Quantile(d, 0.9)},
+                                  {"gsd_m", platform_gsd},
+                                  {"median_over_gsd", d.empty() ? 0 : median / platform_gsd}};
+      }
+      // LiDAR coverage: nearest fused point within coverage_m (local frame, floats are fine).
+      std::vector<Eigen::Vector3f> local(points.size());
+      for (size_t i = 0; i < points.size(); ++i) local[i] = cloud.points[i].position;
+      const citymesh::dense::PointIndex index(local);
+      nlohmann::json coverage = nlohmann::json::object();
+      std::vector<uint32_t> nearest;
+      std::vector<float> squared;
+      for (const Region& region : regions) {
+        int64_t inside = 0, covered = 0;
+        for (const Eigen::Vector3d& p : lidar) {
+          if (!region.Contains(p)) continue;
+          ++inside;
+          index.Knn((p - origin).cast<float>(), 1, &nearest, &squared);
+          if (!squared.empty() && std::sqrt(squared[0]) <= coverage_m) ++covered;
+        }
+        coverage[region.name] = {{"lidar_points", inside},
+                                 {"covered_fraction", inside ? double(covered) / inside : 0.0}};
+      }
+      out["cloud"] = {{"points", points.size()},
+                      {"farther_than_0_25m",
+                       std::count_if(distances.begin(), distances.end(),
+                                     [](double v) { return v > 0.25; })},
+                      {"per_platform", per_platform},
+                      {"lidar_coverage", coverage},
+                      {"coverage_m", coverage_m}};
+    }
+
+    if (!mesh_file.empty()) {
+      TriangleMesh mesh = OrDie(citymesh::dense::ReadMeshPly(mesh_file));
+      for (Eigen::Vector3d& v : mesh.vertices) v += origin;
+      const auto index = OrDie(citymesh::evaluate::SurfaceDistanceIndex::Build(mesh));
+      const std::vector<double> distances = OrDie(index->Distances(lidar));
+      nlohmann::json per_region = nlohmann::json::object();
+      for (const Region& region : regions) {
+        std::vector<double> d;
+        for (size_t i = 0; i < lidar.size(); ++i) {
+          if (region.Contains(lidar[i])) d.push_back(distances[i]);
+        }
+        per_region[region.name] = citymesh::evaluate::ComputeDistanceStats(d).ToJson();
+        per_region[region.name].erase("histogram");
+      }
+      const double area = citymesh::evaluate::MeshAreaInBox(mesh, extent);
+      const double true_area = citymesh::evaluate::MeshAreaInBox(truth, extent);
+      out["mesh"] = {{"faces", mesh.faces.size()},
+                     {"lidar_to_mesh", per_region},
+                     {"area_in_block_m2", area},
+                     {"true_area_in_block_m2", true_area},
+                     {"area_ratio", true_area > 0 ? area / true_area : 0.0}};
+    }
+    std::cout << out.dump() << "\n";
+  } catch (const std::exception& e) {
+    std::cerr << "citymesh-dense-score: " << e.what() << "\n";
+    return 1;
+  }
+  return 0;
+}
