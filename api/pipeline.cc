@@ -23,6 +23,12 @@ const std::vector<StageSpec>& PipelineStages() {
       {.name = "dense", .depends_on = {"sfm"}, .cost_weight = 12, .testing_only = false},
       {.name = "fuse", .depends_on = {"dense"}, .cost_weight = 3, .testing_only = false},
       {.name = "mesh", .depends_on = {"fuse"}, .cost_weight = 4, .testing_only = false},
+      // The texture stage (issue [E]) will come between mesh and export; until then export
+      // colours the mesh from the fused cloud.
+      {.name = "export",
+       .depends_on = {"sfm", "fuse", "mesh"},
+       .cost_weight = 1,
+       .testing_only = false},
       // Scheduler tests only: sleeps, fails, crashes or allocates on request (job option
       // "testing"), optionally fanned out into several tasks.
       {.name = "testing_sleep", .depends_on = {"validate"}, .cost_weight = 1, .testing_only = true},

@@ -3,7 +3,11 @@ if(TARGET citymesh_evaluate AND TARGET citymesh_api)
   add_citymesh_executable(citymesh-sfm-score
     SOURCES sfm_score.cc DEPS citymesh_evaluate citymesh_api CLI11::CLI11)
 endif()
-if(TARGET citymesh_evaluate_surface)
+if(TARGET citymesh_evaluate_surface AND TARGET citymesh_sfm_model)
+  citymesh_require_opencv()
   add_citymesh_executable(citymesh-dense-score
-    SOURCES dense_score.cc DEPS citymesh_evaluate_surface citymesh_dense_cloud CLI11::CLI11)
+    SOURCES dense_score.cc
+    DEPS citymesh_evaluate_surface citymesh_dense_cloud citymesh_sfm_model citymesh_api CLI11::CLI11
+         opencv_imgcodecs)
+  target_include_directories(citymesh-dense-score SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 endif()

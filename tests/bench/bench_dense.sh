@@ -5,8 +5,9 @@
 #  2. The simulator's tiny block through the whole pipeline (`citymesh run`), the fused cloud and
 #     the mesh scored against the truth (citymesh-dense-score).
 #  3. Ablations on the same depth maps, by re-running only fuse and mesh (stage-exec):
-#     - fuse with every filter off: points farther than 0.25 m from the truth, against the
-#       default (issue goal: the filters reduce them ≥ 5×);
+#     - fuse with every filter off: points farther than 0.25 m from the truth and ghost points of
+#       moving objects (citymesh-dense-score), against the default (issue goals: the filters
+#       reduce the former ≥ 5×, the latter to ≤ 1 %);
 #     - aerial depth maps only: LiDAR-to-mesh distance in the alley and on the façade, against all
 #       platforms (the paper's pattern: aerial-only is ≥ 3× worse in the alley). The SfM of this
 #       ablation still used every image; only the dense points are aerial.
@@ -105,7 +106,10 @@ print(json.dumps({
         "farther_than_0_25m_filtered": cloud["farther_than_0_25m"],
         "reduction": round(unfiltered["cloud"]["farther_than_0_25m"]
                            / max(1, cloud["farther_than_0_25m"]), 2),
-        "goal_reduction": 5},
+        "goal_reduction": 5,
+        "moving_object_ghosts_unfiltered": unfiltered["cloud"]["moving_object_ghosts"],
+        "moving_object_ghosts_filtered": cloud["moving_object_ghosts"],
+        "ghosts_goal": "filtered <= 1 % of unfiltered (no mask stage yet: filters only)"},
     "aerial_only_ablation": {
         "alley_mean_m_all_platforms": round(mean(default, "alley"), 3),
         "alley_mean_m_aerial_only": round(mean(aerial, "alley"), 3),

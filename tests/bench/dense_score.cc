@@ -11,18 +11,24 @@
 // Mesh: per region, the unsigned distance from the reference LiDAR points to the mesh (mean,
 // median, P90), and the mesh area inside the block (the union box of its regions, which is where
 // the truth is complete) over the true area there.
+// Moving objects: a fused point more than 0.1 m off the static true surface that projects, with
+// the true camera, into the true moving-object mask (truth/moving/) of an image of the platform
+// that measured it is a "ghost" of a car or pedestrian; the ghost count is printed.
 // Clouds and meshes are in the job's local frame; --origin moves them into block coordinates.
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <fstream>
 #include <iostream>
+#include <opencv2/imgcodecs.hpp>
 
 #include "absl/status/statusor.h"
+#include "api/block.h"
 #include "nlohmann/json.hpp"
 #include "worker/dense/cloud/cloud.h"
 #include "worker/dense/cloud/ply.h"
 #include "worker/dense/cloud/point_index.h"
 #include "worker/evaluate/surface_distance.h"
+#include "worker/sfm/model/camera.h"
 
 namespace {
 
@@ -120,6 +126,39 @@ int main(int argc, char** argv) {
                                   {"gsd_m", platform_gsd},
                                   {"median_over_gsd", d.empty() ? 0 : median / platform_gsd}};
       }
+      // Ghosts of moving objects (see the top of the file).
+      {
+        const citymesh::api::Block cameras = OrDie(
+            citymesh::api::ParseTruthCameras(ReadJson(block / "truth" / "cameras.json")));
+        std::vector<size_t> off_surface;
+        for (size_t i = 0; i < points.size(); ++i) {
+          if (distances[i] > 0.1) off_surface.push_back(i);
+        }
+        std::vector<char> ghost(points.size(), 0);
+        for (const citymesh::api::Image& image : cameras.images) {
+          const citymesh::api::Sensor* sensor = citymesh::api::FindSensor(cameras, image.sensor);
+          if (sensor == nullptr) continue;
+          std::filesystem::path mask_file = block / "truth" / "moving" /
+                                            citymesh::api::PlatformName(sensor->platform).data() /
+                                            std::filesystem::path(image.file).filename();
+          mask_file.replace_extension(".png");
+          const cv::Mat mask = cv::imread(mask_file.string(), cv::IMREAD_GRAYSCALE);
+          if (mask.empty()) continue;
+          const auto intrinsics = citymesh::sfm::Intrinsics::FromSensor(*sensor);
+          const citymesh::sfm::Pose pose{image.world_from_cam, image.center};
+          for (size_t i : off_surface) {
+            if (ghost[i] || cloud.points[i].platform != sensor->platform) continue;
+            const auto uv = citymesh::sfm::ProjectWorldPoint(intrinsics, pose, points[i]);
+            if (!uv) continue;
+            const int col = static_cast<int>(uv->x()), row = static_cast<int>(uv->y());
+            if (row >= 0 && col >= 0 && row < mask.rows && col < mask.cols &&
+                mask.at<uint8_t>(row, col) > 127) {
+              ghost[i] = 1;
+            }
+          }
+        }
+        out["moving_object_ghosts"] = std::count(ghost.begin(), ghost.end(), 1);
+      }
       // LiDAR coverage: nearest fused point within coverage_m (local frame, floats are fine).
       std::vector<Eigen::Vector3f> local(points.size());
       for (size_t i = 0; i < points.size(); ++i) local[i] = cloud.points[i].position;
@@ -139,6 +178,7 @@ int main(int argc, char** argv) {
                                  {"covered_fraction", inside ? double(covered) / inside : 0.0}};
       }
       out["cloud"] = {{"points", points.size()},
+                      {"moving_object_ghosts", out["moving_object_ghosts"]},
                       {"farther_than_0_25m",
                        std::count_if(distances.begin(), distances.end(),
                                      [](double v) { return v > 0.25; })},

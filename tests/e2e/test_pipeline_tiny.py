@@ -1,5 +1,5 @@
 """End-to-end: the tiny simulated block (aerial oblique rig, MMS, backpack) through every stage
-of a default job (validate, features, match, sfm, dense, fuse, mesh) with `citymesh run`, scored
+of a default job (validate, features, match, sfm, dense, fuse, mesh, export) with `citymesh run`, scored
 against the simulator's truth.
 
 The assertions are what the pipeline achieves today on this block, as regression guards; the
@@ -58,7 +58,8 @@ class PipelineTinyTest(unittest.TestCase):
         for name in ("cameras.txt", "images.txt", "points3D.txt", "origin.json",
                      "image_sigma.json"):
             self.assertTrue(os.path.exists(os.path.join(self.out, "sfm", name)), name)
-        for name in ("dense.ply", "fuse.json", "mesh.ply", "mesh_lod1.ply", "mesh.json"):
+        for name in ("dense.ply", "fuse.json", "mesh.ply", "mesh_lod1.ply", "mesh.json",
+                     "model.glb", "model.obj", "tiles/tileset.json", "export.json"):
             self.assertTrue(os.path.exists(os.path.join(self.out, name)), name)
         self.assertTrue(os.path.isdir(os.path.join(self.out, "depth")))
 
@@ -106,6 +107,21 @@ class PipelineTinyTest(unittest.TestCase):
         self.assertLessEqual(4 * final["mms"]["center_rmse_m"], initial["mms"]["center_rmse_m"],
                              (final["mms"], initial["mms"]))
 
+
+    def test_glb_passes_the_khronos_validator(self):
+        modules = os.path.join(os.environ["CITYMESH_SOURCE_DIR"], "tools", "node_modules")
+        if not os.path.isdir(os.path.join(modules, "gltf-validator")):
+            self.skipTest("npm gltf-validator not installed (deploy/install-deps.sh installs it)")
+        glb = os.path.join(self.out, "model.glb")
+        self.assertTrue(os.path.exists(glb), self.log[-4000:])
+        run = subprocess.run(["node", os.path.join(os.environ["CITYMESH_SOURCE_DIR"], "worker",
+                                                   "export", "validate_gltf.js"), modules, glb],
+                             capture_output=True, text=True, timeout=120)
+        self.assertEqual(run.returncode, 0, run.stdout + run.stderr)
+        with open(os.path.join(self.out, "tiles", "tileset.json")) as f:
+            tileset = json.load(f)
+        self.assertEqual(tileset["asset"]["version"], "1.1")
+        self.assertEqual(len(tileset["root"]["transform"]), 16)  # EPSG:2326 → ECEF placement
 
     def test_dense_cloud_and_mesh_against_truth(self):
         self.assertIsNotNone(self.dense_score, self.log[-4000:])

@@ -6,6 +6,8 @@
 #include "worker/dense/fuse/fuse.h"
 #include "worker/dense/stereo/dense.h"
 #include "worker/dense/stereo/depth_map.h"
+#include "worker/dense/cloud/point_index.h"
+#include "worker/export/export.h"
 #include "worker/mesh/mesh.h"
 #include "worker/stages/job_options.h"
 #include "worker/stages/registry.h"
@@ -56,6 +58,29 @@ dense::FuseView ToFuseView(const dense::DepthMap& map) {
     }
   }
   return view;
+}
+
+// Per vertex of the mesh, the colour of the nearest fused point: a coloured model until the
+// texture stage lands (and for portals that show vertex colours).
+absl::StatusOr<std::vector<std::array<uint8_t, 3>>> VertexColours(
+    const std::filesystem::path& mesh_file, const std::filesystem::path& cloud_file) {
+  absl::StatusOr<dense::TriangleMesh> mesh = dense::ReadMeshPly(mesh_file);
+  if (!mesh.ok()) return mesh.status();
+  absl::StatusOr<dense::DenseCloud> cloud = dense::ReadCloudPly(cloud_file);
+  if (!cloud.ok()) return cloud.status();
+  std::vector<std::array<uint8_t, 3>> colours(mesh->vertices.size(), {160, 160, 160});
+  if (cloud->points.empty()) return colours;
+  std::vector<Eigen::Vector3f> positions;
+  positions.reserve(cloud->points.size());
+  for (const dense::CloudPoint& p : cloud->points) positions.push_back(p.position);
+  const dense::PointIndex index(positions);
+  std::vector<uint32_t> nearest;
+  std::vector<float> squared;
+  for (size_t i = 0; i < mesh->vertices.size(); ++i) {
+    index.Knn(mesh->vertices[i].cast<float>(), 1, &nearest, &squared);
+    if (!nearest.empty()) colours[i] = cloud->points[nearest[0]].rgb;
+  }
+  return colours;
 }
 
 }  // namespace
@@ -170,6 +195,40 @@ absl::StatusOr<nlohmann::json> RunMeshStage(const core::StageContext& context) {
   absl::StatusOr<mesh::MeshSummary> summary = mesh::RunMesh(options, inputs, context.progress);
   if (!summary.ok()) return summary.status();
   return WriteSummaryArtifact(context.dir, "mesh.json", summary->ToJson());
+}
+
+absl::StatusOr<nlohmann::json> RunExportStage(const core::StageContext& context) {
+  exporter::ExportOptions options;
+  absl::Status read = JobOptionsReader(context.task.options, "export")
+                          .Read("max_position_error_m", &options.max_position_error_m)
+                          .Read("draco_compression_level", &options.draco_compression_level)
+                          .Read("max_tile_depth", &options.max_tile_depth)
+                          .Read("max_leaf_faces", &options.max_leaf_faces)
+                          .Read("write_tiles", &options.write_tiles)
+                          .Read("tiles_exact_georeference", &options.tiles_exact_georeference)
+                          .Read("write_obj", &options.write_obj)
+                          .Finish();
+  if (!read.ok()) return read;
+  if (absl::Status s = options.Check(); !s.ok()) return absl::InvalidArgumentError(s.message());
+  const std::filesystem::path artifacts = context.dir.inputs_dir() / "artifacts";
+  exporter::ExportInputs inputs;
+  inputs.mesh = artifacts / "mesh.ply";
+  for (int lod = 1; std::filesystem::exists(artifacts / absl::StrCat("mesh_lod", lod, ".ply"));
+       ++lod) {
+    inputs.lods.push_back(artifacts / absl::StrCat("mesh_lod", lod, ".ply"));
+  }
+  inputs.origin_json = artifacts / "sfm" / "origin.json";
+  inputs.output_dir = context.dir.outputs_dir();
+  if (std::filesystem::exists(artifacts / "dense.ply")) {
+    absl::StatusOr<std::vector<std::array<uint8_t, 3>>> colours =
+        VertexColours(inputs.mesh, artifacts / "dense.ply");
+    if (!colours.ok()) return colours.status();
+    inputs.vertex_rgb = std::move(*colours);
+  }
+  absl::StatusOr<exporter::ExportSummary> summary =
+      exporter::RunExport(options, inputs, context.progress);
+  if (!summary.ok()) return summary.status();
+  return WriteSummaryArtifact(context.dir, "export.json", summary->ToJson());
 }
 
 }  // namespace citymesh::stages

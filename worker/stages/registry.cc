@@ -44,6 +44,7 @@ StageRegistry BuiltinStages(bool enable_test_stages) {
   registry.Register("dense", RunDenseStage).IgnoreError();
   registry.Register("fuse", RunFuseStage).IgnoreError();
   registry.Register("mesh", RunMeshStage).IgnoreError();
+  registry.Register("export", RunExportStage).IgnoreError();
   if (enable_test_stages) registry.Register("testing_sleep", RunTestingSleepStage).IgnoreError();
   return registry;
 }

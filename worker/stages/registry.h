@@ -42,5 +42,6 @@ absl::StatusOr<nlohmann::json> RunSfmStage(const core::StageContext& context);
 absl::StatusOr<nlohmann::json> RunDenseStage(const core::StageContext& context);
 absl::StatusOr<nlohmann::json> RunFuseStage(const core::StageContext& context);
 absl::StatusOr<nlohmann::json> RunMeshStage(const core::StageContext& context);
+absl::StatusOr<nlohmann::json> RunExportStage(const core::StageContext& context);
 
 }  // namespace citymesh::stages

@@ -18,10 +18,11 @@ using ::testing::HasSubstr;
 
 TEST(StageRegistry, BuiltinStagesAreInThePipeline) {
   EXPECT_THAT(BuiltinStages(false).Names(),
-              ElementsAre("validate", "features", "match", "sfm", "dense", "fuse", "mesh"));
+              ElementsAre("validate", "features", "match", "sfm", "dense", "fuse", "mesh",
+                          "export"));
   StageRegistry with_tests = BuiltinStages(true);
   EXPECT_THAT(with_tests.Names(), ElementsAre("validate", "features", "match", "sfm", "dense",
-                                              "fuse", "mesh", "testing_sleep"));
+                                              "fuse", "mesh", "export", "testing_sleep"));
   EXPECT_TRUE(with_tests.Find("testing_sleep")->testing_only);
   for (const std::string& name : with_tests.Names()) {
     EXPECT_NE(api::FindStage(name), nullptr) << name;
