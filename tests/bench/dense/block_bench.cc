@@ -51,11 +51,14 @@ int main(int argc, char** argv) {
   app.add_option("--reverse-diff", options.sweep.reverse_max_diff_labels);
   app.add_option("--label-step", options.sweep.label_step_px);
   app.add_option("--max-labels", options.sweep.max_labels);
+  app.add_option("--max-sigma-gsd", options.sweep.max_sigma_gsd);
   app.add_option("--lr-diff", options.sgm.lr_max_diff_px);
   app.add_option("--max-view-angle", options.max_view_angle_deg);
   app.add_option("--min-tri-angle", options.min_triangulation_angle_deg);
   app.add_option("--max-tri-angle", options.max_triangulation_angle_deg);
   app.add_option("--min-shared", options.min_shared_points);
+  app.add_option("--axial-min-angle", options.axial_min_triangulation_angle_deg);
+  app.add_option("--axial-gsd-ratio", options.axial_max_gsd_ratio);
   CLI11_PARSE(app, argc, argv);
   using Matcher = citymesh::dense::DenseOptions::Matcher;
   if (matcher == "rectified") {

@@ -53,7 +53,11 @@ struct FuseView {
 struct FuseOptions {
   int pixel_step = 2;  // back-project every n-th pixel in x and y (1 = all)
   // Multi-view consistency (step 2).
-  int min_consistent_views = 2;       // other depth maps that must agree
+  // Other depth maps that must agree. 1 by default: every depth-map pixel is already the
+  // agreement of ≥ 2 neighbour pairs (DenseOptions::min_agreeing_views), so one more depth map
+  // makes ≥ 2 independent depth maps; with 2, a block with few overlapping views (the tiny
+  // block's four nadir images are the only aerial views of its roofs) loses whole surfaces.
+  int min_consistent_views = 1;
   double depth_tolerance = 0.01;      // relative depth difference accepted as agreement
   double sigma_tolerance = 3.0;       // ... or this many combined σ, whichever is larger
   int max_candidate_views = 16;       // views a point is checked against (nearest by centre)

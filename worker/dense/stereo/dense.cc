@@ -127,6 +127,10 @@ absl::Status DenseOptions::Check() const {
     return Bad("max_view_angle_deg", "must be in (0, 180]");
   }
   if (!(max_gsd_ratio >= 1)) return Bad("max_gsd_ratio", "must be >= 1");
+  if (!(axial_max_gsd_ratio >= 1)) return Bad("axial_max_gsd_ratio", "must be >= 1");
+  if (!(axial_min_triangulation_angle_deg >= 0 && axial_min_triangulation_angle_deg < 90)) {
+    return Bad("axial_min_triangulation_angle_deg", "must be in [0, 90)");
+  }
   if (!(same_platform_group_bonus > 0)) return Bad("same_platform_group_bonus", "must be > 0");
   if (min_agreeing_views < 1) return Bad("min_agreeing_views", "must be >= 1");
   if (!(agreement_sigma > 0)) return Bad("agreement_sigma", "must be > 0");
@@ -261,20 +265,21 @@ std::vector<int> DenseNeighbors(const DenseOptions& options, const sfm::ColmapMo
   std::vector<Candidate> candidates;
   for (int j = 0; j < n; ++j) {
     if (j == ref || static_cast<int>(angles[j].size()) < options.min_shared_points) continue;
-    const double angle = Median(angles[j]);
-    if (angle < options.min_triangulation_angle_deg ||
-        angle > options.max_triangulation_angle_deg) {
-      continue;
-    }
-    const double axes = std::acos(std::clamp(ref_dir.dot(poses[j].ViewDirection()), -1.0, 1.0));
-    if (axes * 180 / kPi > options.max_view_angle_deg) continue;
-    const double ratio = gsd_ratios[j].empty() ? 1.0 : Median(gsd_ratios[j]);
-    const double spread = std::max(ratio, 1.0 / ratio);
-    if (!(spread <= options.max_gsd_ratio)) continue;
     const Eigen::Vector3d baseline = poses[j].center - poses[ref].center;
     if (baseline.norm() < 1e-9) continue;
     const double view_angle =
         std::acos(std::min(1.0, std::abs(ref_dir.dot(baseline.normalized())))) * 180 / kPi;
+    const bool axial = options.matcher != DenseOptions::Matcher::kRectified &&
+                       view_angle < options.rectify.min_baseline_view_angle_deg;
+    const double angle = Median(angles[j]);
+    const double min_angle =
+        axial ? options.axial_min_triangulation_angle_deg : options.min_triangulation_angle_deg;
+    if (angle < min_angle || angle > options.max_triangulation_angle_deg) continue;
+    const double axes = std::acos(std::clamp(ref_dir.dot(poses[j].ViewDirection()), -1.0, 1.0));
+    if (axes * 180 / kPi > options.max_view_angle_deg) continue;
+    const double ratio = gsd_ratios[j].empty() ? 1.0 : Median(gsd_ratios[j]);
+    const double spread = std::max(ratio, 1.0 / ratio);
+    if (!(spread <= (axial ? options.axial_max_gsd_ratio : options.max_gsd_ratio))) continue;
     if (options.matcher == DenseOptions::Matcher::kRectified &&
         view_angle < options.rectify.min_baseline_view_angle_deg) {
       continue;
@@ -466,15 +471,16 @@ absl::StatusOr<DenseSummary> RunDense(const DenseOptions& options, const DenseIn
         for (int p : ids) shared.push_back(model.points[p].xyz);
         const Eigen::Vector3d baseline = poses[j].center - poses[r].center;
         const double axis_angle =
-            std::acos(std::min(1.0, std::abs(poses[r].ViewDirection().dot(baseline.normalized())))) *
+            std::acos(
+                std::min(1.0, std::abs(poses[r].ViewDirection().dot(baseline.normalized())))) *
             180 / kPi;
         bool sweep = options.matcher == DenseOptions::Matcher::kSweep ||
                      (options.matcher == DenseOptions::Matcher::kAuto &&
                       axis_angle < options.rectify.min_baseline_view_angle_deg);
         absl::StatusOr<PairDepth> pair = absl::UnknownError("not matched");
         if (!sweep) {
-          pair = MatchPair(options.rectify, options.sgm, ref->view, ref->grey, ref->mask,
-                           src->view, src->grey, src->mask, grid, shared);
+          pair = MatchPair(options.rectify, options.sgm, ref->view, ref->grey, ref->mask, src->view,
+                           src->grey, src->mask, grid, shared);
           // A pair rectification cannot handle (range beyond the cap, volume too large) may
           // still be matched by the sweep.
           sweep = !pair.ok() && options.matcher == DenseOptions::Matcher::kAuto;

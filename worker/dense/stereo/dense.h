@@ -44,6 +44,13 @@ struct DenseOptions {
   bool geometric_fallback = true;
   // Neighbour GSD / reference GSD at the shared points must lie in [1/r, r].
   double max_gsd_ratio = 2.5;
+  // Axial pairs (baseline within rectify.min_baseline_view_angle_deg of the viewing axis, matched
+  // by the plane sweep): their triangulation angle is small by nature (0 at the epipole), while
+  // the scale change between the views is what breaks matching; so they get a smaller minimum
+  // angle and a tighter GSD ratio. On tiny7, MMS front cameras paired 12 m apart (chosen by the
+  // angle) gave a median error of 0.39 m; the next station (2.5 m) is the useful partner.
+  double axial_min_triangulation_angle_deg = 1.0;
+  double axial_max_gsd_ratio = 1.4;
   // Score factor for a neighbour of the same platform group (aerial vs terrestrial): their
   // images look alike, so matching is more reliable.
   double same_platform_group_bonus = 1.5;

@@ -36,8 +36,7 @@ absl::Status SweepOptions::Check() const {
     return absl::InvalidArgumentError("min_labels: must be a multiple of 8, >= 8");
   }
   if (max_labels < min_labels || max_labels % 8 != 0 || max_labels > 1016) {
-    return absl::InvalidArgumentError(
-        "max_labels: must be a multiple of 8 in [min_labels, 1016]");
+    return absl::InvalidArgumentError("max_labels: must be a multiple of 8 in [min_labels, 1016]");
   }
   if (!(label_step_px > 0.05 && label_step_px <= 8)) {
     return absl::InvalidArgumentError("label_step_px: must be in (0.05, 8]");
@@ -46,6 +45,9 @@ absl::Status SweepOptions::Check() const {
     return absl::InvalidArgumentError("depth_margin: must be in [0, 0.9)");
   }
   if (min_points < 1) return absl::InvalidArgumentError("min_points: must be >= 1");
+  if (!(max_sigma_gsd > 0)) {
+    return absl::InvalidArgumentError("max_sigma_gsd: must be > 0");
+  }
   if (!(max_sweep_bytes >= 1e6)) {
     return absl::InvalidArgumentError("max_sweep_bytes: must be >= 1e6");
   }
@@ -85,8 +87,8 @@ absl::StatusOr<PairDepth> SweepPair(const SweepOptions& options, const SgmOption
         absl::StrCat("only ", depths.size(), " sparse points inside the reference view"));
   }
   const double z_lo = Percentile(depths, 0.02), z_hi = Percentile(depths, 0.98);
-  const double q_hi = (1.0 + options.depth_margin) / z_lo;   // nearest
-  const double q_lo = (1.0 - options.depth_margin) / z_hi;   // farthest
+  const double q_hi = (1.0 + options.depth_margin) / z_lo;  // nearest
+  const double q_lo = (1.0 - options.depth_margin) / z_hi;  // farthest
 
   // --- relative geometry: source pixel p ~ a(x) + q · b with q = 1 / z_ref ---
   const PinholeGrid src_grid = PinholeGridOf(src.intrinsics, 1.0);
@@ -94,14 +96,15 @@ absl::StatusOr<PairDepth> SweepPair(const SweepOptions& options, const SgmOption
   ks << src_grid.fx, 0, src_grid.cx, 0, src_grid.fy, src_grid.cy, 0, 0, 1;
   const Eigen::Matrix3d src_from_ref =
       src.pose.world_from_cam.transpose() * ref.pose.world_from_cam;
-  const Eigen::Vector3d t = src.pose.world_from_cam.transpose() * (ref.pose.center - src.pose.center);
+  const Eigen::Vector3d t =
+      src.pose.world_from_cam.transpose() * (ref.pose.center - src.pose.center);
   const Eigen::Matrix3d a_mat = ks * src_from_ref;
   const Eigen::Vector3d b = ks * t;
   const double baseline = t.norm();
   if (baseline < 1e-9) return absl::FailedPreconditionError("zero baseline");
   auto ray_a = [&](double j, double i) {
-    return Eigen::Vector3d(a_mat * Eigen::Vector3d((j + 0.5 - grid.cx) / grid.fx,
-                                                   (i + 0.5 - grid.cy) / grid.fy, 1.0));
+    return Eigen::Vector3d(
+        a_mat * Eigen::Vector3d((j + 0.5 - grid.cx) / grid.fx, (i + 0.5 - grid.cy) / grid.fy, 1.0));
   };
 
   // --- number of labels: largest source motion over the inverse-depth range ---
@@ -135,8 +138,8 @@ absl::StatusOr<PairDepth> SweepPair(const SweepOptions& options, const SgmOption
   const double per_label_bytes = 3.0 * w * h;
   const int memory_cap = static_cast<int>(options.max_sweep_bytes / per_label_bytes) / 8 * 8;
   if (memory_cap < options.min_labels) {
-    return absl::ResourceExhaustedError(absl::StrCat("sweep volume of ", w, "x", h, "x",
-                                                     options.min_labels, " exceeds max_sweep_bytes"));
+    return absl::ResourceExhaustedError(absl::StrCat(
+        "sweep volume of ", w, "x", h, "x", options.min_labels, " exceeds max_sweep_bytes"));
   }
   labels = std::min(labels, memory_cap);
   const double dq = (q_hi - q_lo) / (labels - 1);
@@ -211,8 +214,8 @@ absl::StatusOr<PairDepth> SweepPair(const SweepOptions& options, const SgmOption
         const double per_path = std::max(1.0, double(ca + cc - 2 * cb) / sgm.num_paths);
         best_label.at<int>(i, j) = best;
         label.at<float>(i, j) = static_cast<float>(best + offset);
-        sigma_label.at<float>(i, j) = static_cast<float>(
-            std::max(sgm.sigma_floor_px, sgm.sigma_scale / std::sqrt(per_path)));
+        sigma_label.at<float>(i, j) =
+            static_cast<float>(std::max(sgm.sigma_floor_px, sgm.sigma_scale / std::sqrt(per_path)));
       }
     }
   });
@@ -279,7 +282,17 @@ absl::StatusOr<PairDepth> SweepPair(const SweepOptions& options, const SgmOption
       const double q = q_lo + l * dq;
       if (q <= 0) continue;
       const double z = 1.0 / q;
-      const double sl = sigma_label.at<float>(i, j);
+      // Source motion per label at this pixel (pixels), from the neighbouring labels.
+      const Eigen::Vector3d a = ray_a(j, i);
+      const int lb = std::clamp(static_cast<int>(std::lround(l)), 1, labels - 2);
+      const Eigen::Vector3d p0 = a + (q_lo + (lb - 1) * dq) * b,
+                            p1 = a + (q_lo + (lb + 1) * dq) * b;
+      if (p0.z() <= 1e-9 || p1.z() <= 1e-9) continue;
+      const double motion_px =
+          0.5 * std::hypot(p1.x() / p1.z() - p0.x() / p0.z(), p1.y() / p1.z() - p0.y() / p0.z());
+      const double sl = std::max<double>(sigma_label.at<float>(i, j),
+                                         sgm.sigma_floor_px / std::max(motion_px, 1e-6));
+      if (z * dq * sl * grid.fx > options.max_sigma_gsd) continue;  // σ_z / (z / f)
       out.depth.at<float>(i, j) = static_cast<float>(z);
       out.sigma.at<float>(i, j) = static_cast<float>(z * z * dq * sl);
       out.disparity_sigma_px.at<float>(i, j) = static_cast<float>(sl);

@@ -18,8 +18,9 @@
 //                (the source pixel the winner lands on, its own winner over the reference pixels
 //                that project onto it must agree within reverse_max_diff_labels), speckle and
 //                median filter on the label map, as SGM does on disparities.
-//   σ            σ_label from the cost curvature (SGM's model), converted to depth through the
-//                inverse-depth step: σ_z = z² · Δq · σ_label.
+//   σ            σ_label from the cost curvature (SGM's model), at least sigma_floor_px of
+//                source motion, converted to depth through the inverse-depth step:
+//                σ_z = z² · Δq · σ_label; pixels above max_sigma_gsd are dropped.
 //
 // Memory: uint8 cost + uint16 aggregate, 3 · W · H · L bytes, bounded by max_sweep_bytes.
 #pragma once
@@ -45,6 +46,13 @@ struct SweepOptions {
   int min_points = 5;  // fewer sparse points in the reference's view → FailedPrecondition
   // Reverse check tolerance in labels; negative disables it.
   int reverse_max_diff_labels = 1;
+  // Near the epipole a label moves the source pixel by a fraction of a pixel, so depth is
+  // ill-conditioned there: σ_label is raised to at least sgm.sigma_floor_px / (source pixels per
+  // label) and pixels with σ_z above max_sigma_gsd × their GSD (z / f of the grid) get no depth:
+  // such depths (far content of forward pairs) lose to any lateral pair in the fusion anyway.
+  // 15 ≈ the 4 % relative bound first tried (f ≈ 300-400 px on tiny7); 3 removed almost all
+  // sweep depths, also on the synthetic pairs whose median error is 0.4 % (σ is conservative).
+  double max_sigma_gsd = 15.0;
   double max_sweep_bytes = 1.4e9;
   absl::Status Check() const;  // names the field and the rule it breaks
 };
