@@ -35,18 +35,8 @@ Scene MakeScene(const Eigen::Vector3d& src_center) {
   s.src.pose.world_from_cam = LookAt(src_center, Eigen::Vector3d(0, 0, 10));
   s.ref_image = Render(s.ref.intrinsics, s.ref.pose, s.planes);
   s.src_image = Render(s.src.intrinsics, s.src.pose, s.planes);
-  for (double u = 1; u < 16; u += 0.5) {
-    for (double v = 1; v < 12; v += 0.5) {
-      const auto& p = s.planes[0];
-      const Eigen::Vector3d x = p.origin + u * p.axis_u + v * p.axis_v;
-      const auto a = sfm::ProjectWorldPoint(s.ref.intrinsics, s.ref.pose, x);
-      const auto b = sfm::ProjectWorldPoint(s.src.intrinsics, s.src.pose, x);
-      auto inside = [](const std::optional<Eigen::Vector2d>& q, const sfm::Intrinsics& k) {
-        return q && q->x() > 0 && q->y() > 0 && q->x() < k.width && q->y() < k.height;
-      };
-      if (inside(a, s.ref.intrinsics) && inside(b, s.src.intrinsics)) s.points.push_back(x);
-    }
-  }
+  s.points = testing::PointsSeenByBoth({s.planes[0]}, s.ref.intrinsics, s.ref.pose,
+                                      s.src.intrinsics, s.src.pose, 1.0, 0.5);
   return s;
 }
 

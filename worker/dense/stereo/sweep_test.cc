@@ -14,6 +14,7 @@ namespace {
 using testing::Camera;
 using testing::LookAt;
 using testing::PinholeDepth;
+using testing::PointsSeenByBoth;
 using testing::Render;
 using testing::TexturedPlane;
 
@@ -55,19 +56,8 @@ Scene MakeForwardScene(const Eigen::Vector3d& src_center) {
   s.ref_image = Render(s.ref.intrinsics, s.ref.pose, s.planes);
   s.src_image = Render(s.src.intrinsics, s.src.pose, s.planes);
   // Sparse points: a coarse grid on every plane, kept where both views see it.
-  for (const TexturedPlane& p : s.planes) {
-    for (double u = 0.5; u < 16; u += 0.5) {
-      for (double v = 0.5; v < 12; v += 0.5) {
-        const Eigen::Vector3d x = p.origin + u * p.axis_u + v * p.axis_v;
-        const auto a = sfm::ProjectWorldPoint(s.ref.intrinsics, s.ref.pose, x);
-        const auto b = sfm::ProjectWorldPoint(s.src.intrinsics, s.src.pose, x);
-        auto inside = [](const std::optional<Eigen::Vector2d>& q, const sfm::Intrinsics& k) {
-          return q && q->x() > 0 && q->y() > 0 && q->x() < k.width && q->y() < k.height;
-        };
-        if (inside(a, s.ref.intrinsics) && inside(b, s.src.intrinsics)) s.points.push_back(x);
-      }
-    }
-  }
+  s.points = PointsSeenByBoth(s.planes, s.ref.intrinsics, s.ref.pose, s.src.intrinsics,
+                              s.src.pose, 0.5, 0.5);
   return s;
 }
 

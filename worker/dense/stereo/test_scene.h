@@ -5,6 +5,7 @@
 #include <Eigen/Core>
 #include <cmath>
 #include <limits>
+#include <optional>
 #include <vector>
 
 #include "opencv2/core.hpp"
@@ -115,6 +116,32 @@ inline Eigen::Matrix3d LookAt(const Eigen::Vector3d& center, const Eigen::Vector
   Eigen::Matrix3d r;
   r << x, y, z;
   return r;
+}
+
+// "Sparse points" of a test scene: points on the planes, on a grid of `step` m from `start` m
+// along each plane's axes (16 × 12 m), that both cameras see.
+inline std::vector<Eigen::Vector3d> PointsSeenByBoth(const std::vector<TexturedPlane>& planes,
+                                                     const sfm::Intrinsics& ki,
+                                                     const sfm::Pose& pi,
+                                                     const sfm::Intrinsics& kj,
+                                                     const sfm::Pose& pj, double start,
+                                                     double step) {
+  const auto inside = [](const std::optional<Eigen::Vector2d>& q, const sfm::Intrinsics& k) {
+    return q && q->x() > 0 && q->y() > 0 && q->x() < k.width && q->y() < k.height;
+  };
+  std::vector<Eigen::Vector3d> points;
+  for (const TexturedPlane& p : planes) {
+    for (double u = start; u < 16; u += step) {
+      for (double v = start; v < 12; v += step) {
+        const Eigen::Vector3d x = p.origin + u * p.axis_u + v * p.axis_v;
+        if (inside(sfm::ProjectWorldPoint(ki, pi, x), ki) &&
+            inside(sfm::ProjectWorldPoint(kj, pj, x), kj)) {
+          points.push_back(x);
+        }
+      }
+    }
+  }
+  return points;
 }
 
 }  // namespace citymesh::dense::testing
