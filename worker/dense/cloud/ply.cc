@@ -179,6 +179,15 @@ absl::StatusOr<PlyTable> ReadPly(const std::filesystem::path& path) {
   const unsigned char* end = p + body.size();
   std::istringstream text(ascii ? body : std::string());
 
+  // The next value of the body in the file's encoding; false when the body ends early.
+  const auto next_value = [&](PlyType type, double* value) {
+    if (ascii) return static_cast<bool>(text >> *value);
+    if (p + TypeSize(type) > end) return false;
+    *value = Decode(type, p);
+    p += TypeSize(type);
+    return true;
+  };
+
   for (const ElementSpec& element : elements) {
     const bool is_vertex = element.name == "vertex";
     const bool is_face = element.name == "face";
@@ -200,45 +209,26 @@ absl::StatusOr<PlyTable> ReadPly(const std::filesystem::path& path) {
     for (size_t row = 0; row < element.count; ++row) {
       for (size_t k = 0; k < element.properties.size(); ++k) {
         const PropertySpec& property = element.properties[k];
-        if (property.is_list) {
-          double count = 0;
-          if (ascii) {
-            if (!(text >> count)) return Bad(path, "truncated body");
-          } else {
-            if (p + TypeSize(property.count_type) > end) return Bad(path, "truncated body");
-            count = Decode(property.count_type, p);
-            p += TypeSize(property.count_type);
-          }
-          if (count < 0 || count > 1e6) return Bad(path, "bad list length");
-          polygon.clear();
-          for (int i = 0; i < static_cast<int>(count); ++i) {
-            double value = 0;
-            if (ascii) {
-              if (!(text >> value)) return Bad(path, "truncated body");
-            } else {
-              if (p + TypeSize(property.type) > end) return Bad(path, "truncated body");
-              value = Decode(property.type, p);
-              p += TypeSize(property.type);
-            }
-            if (value < 0) return Bad(path, "negative vertex index in a face");
-            polygon.push_back(static_cast<uint32_t>(value));
-          }
-          if (is_face && (property.name == "vertex_indices" || property.name == "vertex_index")) {
-            if (absl::Status s = AddPolygon(path, polygon, table.num_vertices, &table); !s.ok()) {
-              return s;
-            }
-          }
+        double value = 0;
+        if (!property.is_list) {
+          if (!next_value(property.type, &value)) return Bad(path, "truncated body");
+          if (is_vertex) (*columns[k])[row] = value;
           continue;
         }
-        double value = 0;
-        if (ascii) {
-          if (!(text >> value)) return Bad(path, "truncated body");
-        } else {
-          if (p + TypeSize(property.type) > end) return Bad(path, "truncated body");
-          value = Decode(property.type, p);
-          p += TypeSize(property.type);
+        double count = 0;
+        if (!next_value(property.count_type, &count)) return Bad(path, "truncated body");
+        if (count < 0 || count > 1e6) return Bad(path, "bad list length");
+        polygon.clear();
+        for (int i = 0; i < static_cast<int>(count); ++i) {
+          if (!next_value(property.type, &value)) return Bad(path, "truncated body");
+          if (value < 0) return Bad(path, "negative vertex index in a face");
+          polygon.push_back(static_cast<uint32_t>(value));
         }
-        if (is_vertex) (*columns[k])[row] = value;
+        if (is_face && (property.name == "vertex_indices" || property.name == "vertex_index")) {
+          if (absl::Status s = AddPolygon(path, polygon, table.num_vertices, &table); !s.ok()) {
+            return s;
+          }
+        }
       }
     }
   }

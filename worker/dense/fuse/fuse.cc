@@ -272,23 +272,25 @@ std::vector<WorkPoint> AerialNormalTest(const FuseOptions& options,
   return Filter(points, [&](size_t i) { return keep[i] != 0; });
 }
 
+// A grid cell, plus a group that keeps points apart within one cell (platform and normal
+// orientation when merging; 0 when every point of the cell counts together).
 struct CellKey {
   int64_t x, y, z;
-  int platform;
+  int group;
   bool operator==(const CellKey& o) const {
-    return x == o.x && y == o.y && z == o.z && platform == o.platform;
+    return x == o.x && y == o.y && z == o.z && group == o.group;
   }
 };
 struct CellKeyHash {
   size_t operator()(const CellKey& k) const {
     return static_cast<size_t>(k.x * 73856093) ^ static_cast<size_t>(k.y * 19349663) ^
-           static_cast<size_t>(k.z * 83492791) ^ static_cast<size_t>(k.platform * 2654435761u);
+           static_cast<size_t>(k.z * 83492791) ^ static_cast<size_t>(k.group * 2654435761u);
   }
 };
-CellKey KeyOf(const Eigen::Vector3f& p, double cell, int platform) {
+CellKey KeyOf(const Eigen::Vector3f& p, double cell, int group) {
   return {static_cast<int64_t>(std::floor(p.x() / cell)),
           static_cast<int64_t>(std::floor(p.y() / cell)),
-          static_cast<int64_t>(std::floor(p.z() / cell)), platform};
+          static_cast<int64_t>(std::floor(p.z() / cell)), group};
 }
 
 // Step 4: points of one platform in one cell of the platform's spacing become one point, the
