@@ -3,7 +3,12 @@
 //   citymesh-server [serve] --data DIR --listen ADDR:PORT [--local-workers N] [--config F]
 //                   [--enable-test-stages]
 //   citymesh-server token create --data DIR --tenant T [--worker] [--label L]
+//   citymesh-server fsck --data DIR [--repair] [--deep]
+//   citymesh-server backup --data DIR --out BACKUP_DIR
+//   citymesh-server restore --from BACKUP_DIR --data DIR
 #include <signal.h>
+#include <spdlog/sinks/stdout_sinks.h>
+#include <spdlog/spdlog.h>
 #include <sys/prctl.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -13,13 +18,13 @@
 #include <chrono>
 #include <filesystem>
 #include <iostream>
-#include <spdlog/sinks/stdout_sinks.h>
-#include <spdlog/spdlog.h>
+#include <optional>
 #include <thread>
 #include <vector>
 
 #include "nlohmann/json.hpp"
 #include "server/app/auth.h"
+#include "server/app/maintenance.h"
 #include "server/app/router.h"
 #include "server/http/listener.h"
 #include "server/store/blob.h"
@@ -49,7 +54,8 @@ void Log(spdlog::level::level_enum level, const std::string& message,
 
 void LogInternalError(const absl::Status& status) {
   Log(spdlog::level::err, "internal error answered 5xx",
-      {{"error", std::string(status.message())}, {"code", absl::StatusCodeToString(status.code())}});
+      {{"error", std::string(status.message())},
+       {"code", absl::StatusCodeToString(status.code())}});
 }
 
 fs::path SelfDirectory() {
@@ -125,6 +131,13 @@ int Serve(const std::string& data_dir, const std::string& listen, int local_work
   signal(SIGPIPE, SIG_IGN);
 
   SetInternalErrorHook(&LogInternalError);
+  // One server per data directory: a second one would hand out the same tasks twice.
+  auto lock = DataDirLock::Acquire(BlobLayout(data_dir));
+  if (!lock.ok()) {
+    Log(spdlog::level::err, "cannot lock the data directory",
+        {{"data", data_dir}, {"error", std::string(lock.status().message())}});
+    return 1;
+  }
   auto app = App::Open(data_dir, config);
   if (!app.ok()) {
     Log(spdlog::level::err, "cannot open the data directory",
@@ -158,8 +171,11 @@ int Serve(const std::string& data_dir, const std::string& listen, int local_work
     return 1;
   }
   Log(spdlog::level::info, "listening",
-      {{"url", url}, {"data", data_dir}, {"io_threads", options.io_threads},
-       {"lease_seconds", config.lease_seconds}, {"max_attempts", config.max_attempts},
+      {{"url", url},
+       {"data", data_dir},
+       {"io_threads", options.io_threads},
+       {"lease_seconds", config.lease_seconds},
+       {"max_attempts", config.max_attempts},
        {"test_stages", enable_test_stages}});
 
   // Expired leases are re-queued even when no worker asks for work.
@@ -203,7 +219,8 @@ int Serve(const std::string& data_dir, const std::string& listen, int local_work
     timespec timeout{0, 250'000'000};
     int sig = sigtimedwait(&signals, nullptr, &timeout);
     if (sig == SIGTERM || sig == SIGINT) {
-      Log(spdlog::level::info, "shutting down", {{"signal", sig == SIGTERM ? "SIGTERM" : "SIGINT"}});
+      Log(spdlog::level::info, "shutting down",
+          {{"signal", sig == SIGTERM ? "SIGTERM" : "SIGINT"}});
       break;
     }
     // Supervise the local workers: restart any that died (with a pause if it keeps dying).
@@ -221,7 +238,8 @@ int Serve(const std::string& data_dir, const std::string& listen, int local_work
       }
       if (w.pid < 0) {
         auto since = std::chrono::steady_clock::now() - w.started;
-        if (w.restarts == 0 || since > std::chrono::seconds(std::min(30, 1 << std::min(w.restarts, 5)))) {
+        if (w.restarts == 0 ||
+            since > std::chrono::seconds(std::min(30, 1 << std::min(w.restarts, 5)))) {
           ++w.restarts;
           start_worker(w);
         }
@@ -280,6 +298,70 @@ int TokenCreate(const std::string& data_dir, const std::string& tenant, bool wor
   return 0;
 }
 
+// fsck: the report as JSON on stdout; exit 0 when clean (or everything repaired), 1 when
+// problems remain, 2 when the check itself could not run.
+int Fsck(const std::string& data_dir, bool repair, bool deep) {
+  BlobLayout layout(data_dir);
+  if (!fs::exists(layout.DatabasePath())) {
+    std::cerr << "citymesh-server fsck: no citymesh database in --data " << data_dir << "\n";
+    return 2;
+  }
+  std::optional<DataDirLock> lock;
+  if (repair) {
+    auto taken = DataDirLock::Acquire(layout);
+    if (!taken.ok()) {
+      std::cerr << "citymesh-server fsck --repair: " << taken.status().message() << "\n";
+      return 2;
+    }
+    lock.emplace(std::move(*taken));
+  }
+  auto store = Store::Open(layout.DatabasePath().string());
+  if (!store.ok()) {
+    std::cerr << "citymesh-server fsck: " << store.status().message() << "\n";
+    return 2;
+  }
+  auto report = server::Fsck(**store, layout, FsckOptions{.repair = repair, .deep = deep});
+  if (!report.ok()) {
+    std::cerr << "citymesh-server fsck: " << report.status().message() << "\n";
+    return 2;
+  }
+  std::cout << report->ToJson().dump(2) << std::endl;
+  return report->clean() ? 0 : 1;
+}
+
+int Backup(const std::string& data_dir, const std::string& out) {
+  auto summary = server::Backup(BlobLayout(data_dir), out);
+  if (!summary.ok()) {
+    std::cerr << "citymesh-server backup: " << summary.status().message() << "\n";
+    return 1;
+  }
+  std::cout << summary->ToJson().dump(2) << std::endl;
+  return 0;
+}
+
+int Restore(const std::string& from, const std::string& data_dir) {
+  auto report = server::Restore(from, data_dir);
+  if (!report.ok()) {
+    std::cerr << "citymesh-server restore: " << report.status().message() << "\n";
+    return 1;
+  }
+  std::cout << report->ToJson().dump(2) << std::endl;
+  return report->clean() ? 0 : 1;
+}
+
+// Parses the arguments after a maintenance subcommand word with `cli`.
+int ParseRest(CLI::App& cli, const std::vector<std::string>& args) {
+  std::vector<std::string> rest(args.begin() + 1, args.end());
+  std::reverse(rest.begin(), rest.end());
+  try {
+    cli.parse(rest);
+  } catch (const CLI::ParseError& e) {
+    int code = cli.exit(e);  // prints the help or the error
+    return code == 0 ? -1 : code;
+  }
+  return 0;
+}
+
 }  // namespace
 }  // namespace citymesh::server
 
@@ -289,8 +371,9 @@ int main(int argc, char** argv) {
   if (!args.empty() && args[0] == "token") {
     CLI::App cli{"citymesh-server token: manage bearer tokens"};
     cli.require_subcommand(1);
-    auto* create = cli.add_subcommand("create", "print a new token on stdout (works while the "
-                                                "server runs)");
+    auto* create = cli.add_subcommand("create",
+                                      "print a new token on stdout (works while the "
+                                      "server runs)");
     std::string data, tenant, label;
     bool worker = false;
     create->add_option("--data", data, "the server's data directory")->required();
@@ -306,6 +389,34 @@ int main(int argc, char** argv) {
       return cli.exit(e);
     }
     return TokenCreate(data, tenant, worker, label);
+  }
+  if (!args.empty() && args[0] == "fsck") {
+    CLI::App cli{"citymesh-server fsck: compare the database with the files of a data directory"};
+    std::string data;
+    bool repair = false, deep = false;
+    cli.add_option("--data", data, "the server's data directory")->required();
+    cli.add_flag("--repair", repair,
+                 "fix what can be fixed (the server must be stopped): lost files are marked for "
+                 "upload again, jobs with lost artifacts fail, orphan files are removed");
+    cli.add_flag("--deep", deep, "also re-hash every complete file and artifact");
+    if (int parsed = ParseRest(cli, args); parsed != 0) return parsed < 0 ? 0 : parsed;
+    return Fsck(data, repair, deep);
+  }
+  if (!args.empty() && args[0] == "backup") {
+    CLI::App cli{"citymesh-server backup: consistent copy of a data directory (server may run)"};
+    std::string data, out;
+    cli.add_option("--data", data, "the server's data directory")->required();
+    cli.add_option("--out", out, "new directory for the backup")->required();
+    if (int parsed = ParseRest(cli, args); parsed != 0) return parsed < 0 ? 0 : parsed;
+    return Backup(data, out);
+  }
+  if (!args.empty() && args[0] == "restore") {
+    CLI::App cli{"citymesh-server restore: restore a backup into an empty data directory"};
+    std::string from, data;
+    cli.add_option("--from", from, "a directory written by citymesh-server backup")->required();
+    cli.add_option("--data", data, "the new data directory (empty or absent)")->required();
+    if (int parsed = ParseRest(cli, args); parsed != 0) return parsed < 0 ? 0 : parsed;
+    return Restore(from, data);
   }
   if (!args.empty() && args[0] == "serve") args.erase(args.begin());
   CLI::App cli{"citymesh-server: the citymesh HTTP job server"};

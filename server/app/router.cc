@@ -10,6 +10,7 @@
 #include "api/pipeline.h"
 #include "api/schemas.h"
 #include "server/app/common.h"
+#include "server/app/maintenance.h"
 #include "server/store/strings.h"
 
 namespace citymesh::server {
@@ -252,6 +253,9 @@ absl::StatusOr<std::unique_ptr<App>> App::Open(const fs::path& data_dir, ServerC
   auto store = Store::Open(app->layout_.DatabasePath().string());
   if (!store.ok()) return store.status();
   app->store_ = std::move(*store);
+  if (auto normal = NormaliseBlobPaths(*app->store_, app->layout_); !normal.ok()) {
+    return normal.status();
+  }
   app->auth_ = std::make_unique<Authenticator>(*app->store_);
   scheduler_options.lease_seconds = app->config_.lease_seconds;
   scheduler_options.max_attempts = app->config_.max_attempts;

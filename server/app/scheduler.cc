@@ -30,11 +30,13 @@ int TaskCount(const std::string& stage, const nlohmann::json& options,
     }
     return std::nullopt;
   };
-  if (stage == "testing_sleep") return std::clamp(integer_member("testing", "tasks").value_or(1), 1, 1000);
+  if (stage == "testing_sleep")
+    return std::clamp(integer_member("testing", "tasks").value_or(1), 1, 1000);
   if (stage == "dense") {
     // One task per group of reference views (worker/dense/stereo: task i takes the registered
     // views r with r % count == i), so a task's time and memory do not grow with the block.
-    if (std::optional<int> tasks = integer_member("dense", "tasks")) return std::clamp(*tasks, 1, 1000);
+    if (std::optional<int> tasks = integer_member("dense", "tasks"))
+      return std::clamp(*tasks, 1, 1000);
     const int per_task = std::max(1, integer_member("dense", "views_per_task").value_or(24));
     return std::clamp((image_count() + per_task - 1) / per_task, 1, 1000);
   }
@@ -287,7 +289,7 @@ bool Scheduler::ReuseStage(Conn& c, const std::string& job, const std::string& s
       while (a.Step()) {
         ++files;
         std::error_code ec;
-        if (!std::filesystem::is_regular_file(a.Text(0), ec)) complete = false;
+        if (!std::filesystem::is_regular_file(layout_.Resolve(a.Text(0)), ec)) complete = false;
       }
     }
     if (!complete || files == 0) continue;
@@ -630,7 +632,7 @@ absl::StatusOr<nlohmann::json> Scheduler::Restart(const std::string& tenant, con
     });
     if (!read.ok() || shared) continue;
     std::error_code ec;
-    std::filesystem::remove(path, ec);
+    std::filesystem::remove(layout_.Resolve(path), ec);
   }
   Touch({job});
   return Status(tenant, job);
@@ -672,7 +674,7 @@ absl::StatusOr<BlobRef> Scheduler::Artifact(const std::string& tenant, const std
     if (!s.Step()) {
       return HttpError(404, "not-found", Cat("job '", job, "' has no artifact '", name, "'"), name);
     }
-    ref.path = s.Text(0);
+    ref.path = layout_.Resolve(s.Text(0));
     ref.size = s.Int(1);
     ref.sha256 = s.Text(2);
     return absl::OkStatus();
@@ -802,8 +804,9 @@ absl::StatusOr<std::optional<nlohmann::json>> Scheduler::Lease(const nlohmann::j
       if (spec != nullptr) {
         for (std::string_view dep : spec->depends_on) wanted.insert(std::string(dep));
       }
-      auto a = c.Prepare("SELECT name, sha256, size, stage FROM artifacts WHERE job_id = ? "
-                         "ORDER BY name")
+      auto a = c.Prepare(
+                    "SELECT name, sha256, size, stage FROM artifacts WHERE job_id = ? "
+                    "ORDER BY name")
                    .BindAll(task.job);
       while (a.Step()) {
         if (spec != nullptr && !wanted.count(a.Text(3))) continue;
@@ -920,7 +923,7 @@ absl::StatusOr<BlobRef> Scheduler::Input(const std::string& task, const std::str
           c.Prepare("SELECT blob_path, sha256, size FROM artifacts WHERE job_id = ? AND name = ?")
               .BindAll(row.job, name.substr(10));
       if (!s.Step()) return HttpError(404, "not-found", Cat("no input '", name, "'"), name);
-      ref.path = s.Text(0);
+      ref.path = layout_.Resolve(s.Text(0));
       ref.sha256 = s.Text(1);
       ref.size = s.Int(2);
       return absl::OkStatus();
@@ -959,7 +962,7 @@ absl::Status Scheduler::RecordOutput(const std::string& task, const std::string&
     c.Prepare(
          "INSERT OR REPLACE INTO task_outputs (task_id, lease_id, name, sha256, size, blob_path) "
          "VALUES (?, ?, ?, ?, ?, ?)")
-        .BindAll(task, lease_id, name, sha256, size, staged.string())
+        .BindAll(task, lease_id, name, sha256, size, layout_.StoredPath(staged))
         .Run();
     return absl::OkStatus();
   });
@@ -1023,7 +1026,8 @@ absl::StatusOr<nlohmann::json> Scheduler::Complete(const std::string& task,
         return HttpError(422, "size-mismatch",
                          Cat("output '", name, "' was uploaded with ", s.Int(1), " bytes"), field);
       }
-      moves.push_back({name, sha, s.Int(1), s.Text(2), layout_.Artifact(row.job, name)});
+      moves.push_back(
+          {name, sha, s.Int(1), layout_.Resolve(s.Text(2)), layout_.Artifact(row.job, name)});
     }
     return absl::OkStatus();
   });
@@ -1048,7 +1052,7 @@ absl::StatusOr<nlohmann::json> Scheduler::Complete(const std::string& task,
       c.Prepare(
            "INSERT OR REPLACE INTO artifacts (job_id, name, stage, sha256, size, blob_path, "
            "created_ms) VALUES (?, ?, ?, ?, ?, ?, ?)")
-          .BindAll(row.job, m.name, row.stage, m.sha256, m.size, m.to.string(), now)
+          .BindAll(row.job, m.name, row.stage, m.sha256, m.size, layout_.StoredPath(m.to), now)
           .Run();
     }
     c.Prepare("DELETE FROM task_outputs WHERE task_id = ?").BindAll(task).Run();

@@ -175,4 +175,16 @@ absl::StatusOr<fs::path> PathUnder(const fs::path& root, std::string_view relati
   return root / fs::path(std::string(relative));
 }
 
+std::string BlobLayout::StoredPath(const fs::path& path) const {
+  fs::path absolute = fs::absolute(path).lexically_normal();
+  fs::path relative = absolute.lexically_relative(root_);
+  if (relative.empty() || *relative.begin() == "..") return absolute.string();
+  return relative.string();
+}
+
+fs::path BlobLayout::Resolve(const std::string& stored) const {
+  fs::path path(stored);
+  return path.is_absolute() ? path : root_ / path;
+}
+
 }  // namespace citymesh::server

@@ -55,8 +55,16 @@ absl::Status CheckSafeRelativePath(std::string_view relative);
 
 class BlobLayout {
  public:
-  explicit BlobLayout(std::filesystem::path data_dir) : root_(std::move(data_dir)) {}
+  // The root is made absolute, so paths stay valid whatever the working directory later is.
+  explicit BlobLayout(const std::filesystem::path& data_dir)
+      : root_(std::filesystem::absolute(data_dir).lexically_normal()) {}
   const std::filesystem::path& root() const { return root_; }
+  // How the database records a file under the root (artifacts.blob_path, task_outputs):
+  // relative to the root, so a data directory can be moved, backed up and restored elsewhere.
+  std::string StoredPath(const std::filesystem::path& path) const;
+  // The file a recorded path names: relative paths are under the root; absolute ones (databases
+  // written before paths were stored relative) are taken as they are.
+  std::filesystem::path Resolve(const std::string& stored) const;
   std::filesystem::path DatabasePath() const { return root_ / "citymesh.db"; }
   std::filesystem::path DatasetDir(const std::string& dataset) const {
     return root_ / "datasets" / dataset;

@@ -261,6 +261,17 @@ class Server:
                 return os.path.join(self.data_dir, name)
         raise FileNotFoundError("no SQLite database in the data directory")
 
+    def tool(self, *args):
+        """Runs `citymesh-server ARGS...` (fsck, backup, restore): (exit code, JSON stdout or
+        None, stderr)."""
+        proc = subprocess.run([binary("citymesh-server"), *args], capture_output=True, text=True,
+                              timeout=300)
+        try:
+            out = json.loads(proc.stdout) if proc.stdout.strip() else None
+        except ValueError:
+            out = None
+        return proc.returncode, out, proc.stderr
+
     def integrity_check(self):
         con = sqlite3.connect(self.db_path())
         try:

@@ -128,6 +128,28 @@ class CrashTest(unittest.TestCase):
             self.assertEqual(stored[rel]["sha256"], sha256_bytes(data), rel)
         c.close()
 
+        # After both crashes the database and the files agree, every byte re-hashed.
+        data_dir = self.server.data_dir
+        code, report, err = self.server.tool("fsck", "--data", data_dir, "--deep")
+        self.assertEqual(code, 0, (report, err))
+        self.assertTrue(report["clean"], report)
+        self.assertEqual(report["files_checked"], len(files) + 1)  # + block.json
+        # A repair needs the directory to itself: refused while the server runs.
+        code, _, err = self.server.tool("fsck", "--data", data_dir, "--repair")
+        self.assertEqual(code, 2, err)
+        self.assertIn("in use by another process", err)
+        # A backup taken while the server runs restores into a directory that checks clean.
+        backup = os.path.join(self.tmp, "backup")
+        restored = os.path.join(self.tmp, "restored")
+        code, summary, err = self.server.tool("backup", "--data", data_dir, "--out", backup)
+        self.assertEqual(code, 0, err)
+        self.assertEqual(summary["files"], len(files) + 1, summary)
+        self.assertGreaterEqual(summary["artifacts"], 1, summary)
+        code, report, err = self.server.tool("restore", "--from", backup, "--data", restored)
+        self.assertEqual(code, 0, (report, err))
+        self.assertEqual(report["problems"], [], report)
+        self.assertEqual(report["artifacts_checked"], summary["artifacts"])
+
     def test_worker_kill9_mid_task(self):
         manifest, files = make_block(None, n_images=6, width=64, height=48)
         c = Client(self.server.url, self.user)
