@@ -81,6 +81,8 @@ paths:
           $ref: '#/components/responses/Forbidden'
         '413':
           $ref: '#/components/responses/TooLarge'
+        '507':
+          $ref: '#/components/responses/InsufficientStorage'
         '4XX':
           $ref: '#/components/responses/ClientError'
     get:
@@ -230,6 +232,8 @@ paths:
           $ref: '#/components/responses/Conflict'
         '413':
           $ref: '#/components/responses/TooLarge'
+        '507':
+          $ref: '#/components/responses/InsufficientStorage'
         '422':
           $ref: '#/components/responses/Unprocessable'
         '4XX':
@@ -340,6 +344,8 @@ paths:
           $ref: '#/components/responses/Conflict'
         '413':
           $ref: '#/components/responses/TooLarge'
+        '507':
+          $ref: '#/components/responses/InsufficientStorage'
         '422':
           $ref: '#/components/responses/Unprocessable'
 
@@ -932,6 +938,8 @@ paths:
           $ref: '#/components/responses/Conflict'
         '413':
           $ref: '#/components/responses/TooLarge'
+        '507':
+          $ref: '#/components/responses/InsufficientStorage'
         '422':
           $ref: '#/components/responses/Unprocessable'
 
@@ -1160,6 +1168,14 @@ components:
             $ref: '#/components/schemas/Problem'
     TooLarge:
       description: The body or file exceeds the server's limit.
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    InsufficientStorage:
+      description: >-
+        The server's disk is full. Nothing acknowledged before is lost; for a file upload the
+        bytes stored so far stay (HEAD tells how many), so the upload resumes once space is freed.
       content:
         application/problem+json:
           schema:

@@ -143,8 +143,9 @@ absl::StatusOr<ArchiveResult> ExtractArchive(const std::filesystem::path& archiv
       for (la_ssize_t done = 0; done < n;) {
         ssize_t w = ::write(fd, buffer.data() + done, n - done);
         if (w < 0) {
+          int error = errno;
           ::close(fd);
-          return absl::InternalError(Cat("writing ", staged.string()));
+          return FileError("writing", staged, error);
         }
         done += w;
       }

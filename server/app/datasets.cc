@@ -137,7 +137,7 @@ class ParallelSha256 {
 };
 
 absl::Status FsyncFd(int fd, const fs::path& path) {
-  if (::fdatasync(fd) != 0) return absl::InternalError(Cat("fdatasync ", path.string()));
+  if (::fdatasync(fd) != 0) return FileError("fdatasync", path, errno);
   return absl::OkStatus();
 }
 
@@ -539,7 +539,7 @@ class FileUploadSink : public BodySink {
       ssize_t n = ::pwrite(fd, data + done, size - done, stored + written_);
       if (n < 0) {
         if (errno == EINTR) continue;
-        return absl::InternalError(Cat("writing ", path_, ": ", std::strerror(errno)));
+        return FileError("writing", PartPath(), errno);
       }
       done += n;
       written_ += n;
@@ -815,7 +815,7 @@ class ArchiveUploadSink : public BodySink {
       ssize_t n = ::write(fd_, data + done, size - done);
       if (n < 0) {
         if (errno == EINTR) continue;
-        return absl::InternalError(Cat("writing ", tmp_.string()));
+        return FileError("writing", tmp_, errno);
       }
       done += n;
     }

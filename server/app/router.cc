@@ -1,5 +1,6 @@
 #include "server/app/router.h"
 
+#include <cerrno>
 #include <cmath>
 #include <fstream>
 #include <set>
@@ -384,12 +385,21 @@ HttpApplication::Opened App::OpenSink(const Request& head) {
         absl::Status Write(const char* data, size_t size) override {
           if (!out_) return absl::InternalError(Cat("cannot write ", tmp_.string()));
           hasher_.Update(data, size);
+          errno = 0;
           out_.write(data, static_cast<std::streamsize>(size));
+          // The stream buffers; a failed flush (disk full) shows here or at close.
+          if (!out_) return FileError("writing", tmp_, errno != 0 ? errno : EIO);
           size_ += static_cast<int64_t>(size);
           return absl::OkStatus();
         }
         Response Finish() override {
+          errno = 0;
           out_.close();
+          if (out_.fail()) {
+            int error = errno != 0 ? errno : EIO;
+            Abort();
+            return ProblemResponse(FileError("writing", tmp_, error));
+          }
           std::string sha = hasher_.FinalHex();
           if (sha_ && *sha_ != sha) {
             Abort();

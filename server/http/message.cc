@@ -3,8 +3,8 @@
 #include <algorithm>
 #include <cctype>
 
-#include "api/problem.h"
 #include "absl/strings/numbers.h"
+#include "api/problem.h"
 #include "server/store/strings.h"
 
 namespace citymesh::server {
@@ -72,9 +72,7 @@ namespace {
 void (*internal_error_hook)(const absl::Status&) = nullptr;
 }  // namespace
 
-void SetInternalErrorHook(void (*hook)(const absl::Status& status)) {
-  internal_error_hook = hook;
-}
+void SetInternalErrorHook(void (*hook)(const absl::Status& status)) { internal_error_hook = hook; }
 
 Response ProblemResponse(const absl::Status& status, const nlohmann::json& extra) {
   api::Problem problem = api::FromStatus(status);
@@ -83,7 +81,8 @@ Response ProblemResponse(const absl::Status& status, const nlohmann::json& extra
     for (const auto& [key, value] : extra.items()) problem.extra[key] = value;
   }
   // Internal errors keep their cause in the server log, not in the answer.
-  if (problem.status >= 500 && problem.status != 503) {
+  // 503 and 507 say what the client can do (wait, retry once space is freed).
+  if (problem.status >= 500 && problem.status != 503 && problem.status != 507) {
     problem.detail = "the server failed to handle the request; see its log";
   }
   Response response = JsonResponse(problem.status, problem.ToJson());
@@ -146,9 +145,9 @@ Response ServeInProcess(HttpApplication& app, Request request, size_t chunk) {
   Plan plan = app.PlanFor(request);
   Response response;
   if (request.body.size() > plan.body_limit) {
-    response = ProblemResponse(HttpError(
-        413, "payload-too-large",
-        Cat("the request body is larger than the limit of ", plan.body_limit, " bytes")));
+    response = ProblemResponse(
+        HttpError(413, "payload-too-large",
+                  Cat("the request body is larger than the limit of ", plan.body_limit, " bytes")));
   } else if (!plan.stream_body) {
     response = app.Handle(request);
   } else {

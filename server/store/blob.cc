@@ -9,14 +9,29 @@
 #include <cstring>
 #include <vector>
 
+#include "api/problem.h"
 #include "server/store/strings.h"
 
 namespace citymesh::server {
 namespace fs = std::filesystem;
 
+bool IsDiskFull(int error_number) { return error_number == ENOSPC || error_number == EDQUOT; }
+
+absl::Status FileError(std::string_view what, const fs::path& path, int error_number) {
+  if (IsDiskFull(error_number)) {
+    absl::Status status =
+        absl::ResourceExhaustedError(Cat("the server's disk is full (", what,
+                                         " a file); what was acknowledged before is "
+                                         "kept: retry or resume the upload once space is freed"));
+    status = api::WithHttpStatus(std::move(status), 507);
+    return api::WithProblemType(std::move(status), "insufficient-storage");
+  }
+  return absl::InternalError(Cat(what, " ", path.string(), ": ", std::strerror(error_number)));
+}
+
 namespace {
 absl::Status Errno(std::string_view what, const fs::path& path) {
-  return absl::InternalError(Cat(what, " ", path.string(), ": ", std::strerror(errno)));
+  return FileError(what, path, errno);
 }
 }  // namespace
 

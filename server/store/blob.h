@@ -31,6 +31,12 @@ using api::Sha256Hex;
 // Hashes the first `length` bytes of a file (all of it when length < 0).
 absl::StatusOr<std::string> Sha256OfFile(const std::filesystem::path& path, int64_t length = -1);
 
+// The Status for a failed file operation: on a full disk (ENOSPC, EDQUOT) HTTP 507
+// "insufficient-storage", which tells the client that what was acknowledged is kept and the
+// request can be resumed once space is freed; otherwise an internal error naming `path`.
+absl::Status FileError(std::string_view what, const std::filesystem::path& path, int error_number);
+bool IsDiskFull(int error_number);
+
 // Random lower-case hex of 2*bytes characters (OpenSSL RAND_bytes).
 std::string RandomHex(size_t bytes);
 

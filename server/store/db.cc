@@ -3,10 +3,25 @@
 #include <chrono>
 #include <thread>
 
-#include "server/store/strings.h"
+#include "api/problem.h"
 #include "schema/migrations.h"
+#include "server/store/strings.h"
 
 namespace citymesh::server {
+namespace {
+// A full disk is the operator's to fix, not a server bug: 507 with a sentence the client can act
+// on (the transaction rolled back, so nothing half-done is stored).
+absl::Status DatabaseError(const DbError& e) {
+  if ((e.code() & 0xff) == SQLITE_FULL) {
+    absl::Status status = absl::ResourceExhaustedError(
+        "the server's disk is full (database); nothing of this request was stored: retry once "
+        "space is freed");
+    status = api::WithHttpStatus(std::move(status), 507);
+    return api::WithProblemType(std::move(status), "insufficient-storage");
+  }
+  return absl::InternalError(Cat("database: ", e.what()));
+}
+}  // namespace
 
 int64_t NowMs() {
   return std::chrono::duration_cast<std::chrono::milliseconds>(
@@ -40,9 +55,10 @@ Stmt& Stmt::Bind(int index, double value) {
   return *this;
 }
 Stmt& Stmt::Bind(int index, std::string_view value) {
-  Check(db_, sqlite3_bind_text64(stmt_, index, value.data(), value.size(), SQLITE_TRANSIENT,
-                                 SQLITE_UTF8),
-        "bind");
+  Check(
+      db_,
+      sqlite3_bind_text64(stmt_, index, value.data(), value.size(), SQLITE_TRANSIENT, SQLITE_UTF8),
+      "bind");
   return *this;
 }
 Stmt& Stmt::Bind(int index, std::nullopt_t) {
@@ -163,7 +179,7 @@ absl::Status Store::Write(const std::function<absl::Status(Conn&)>& fn) {
         std::this_thread::sleep_for(std::chrono::milliseconds(5 + 5 * attempt));
         continue;
       }
-      return absl::InternalError(Cat("database: ", e.what()));
+      return DatabaseError(e);
     } catch (...) {
       if (!sqlite3_get_autocommit(writer_->raw())) writer_->Exec("ROLLBACK");
       throw;
@@ -211,7 +227,7 @@ absl::Status Store::Read(const std::function<absl::Status(Conn&)>& fn) {
         continue;
       }
       ReleaseReader(std::move(*conn));
-      return absl::InternalError(Cat("database: ", e.what()));
+      return DatabaseError(e);
     }
   }
 }
