@@ -1,14 +1,18 @@
-"""Disk full while uploading (issue [I] item 2): the server's data directory lives on a small
-tmpfs. The upload that runs out of space gets 507 problem+json, the server keeps serving, nothing
+"""Resource faults (issue [I] item 2).
+
+Disk full while uploading: the server's data directory lives on a small tmpfs. The upload that runs out of space gets 507 problem+json, the server keeps serving, nothing
 acknowledged is lost or corrupted, and after space is freed the upload resumes from HEAD's offset
-and the dataset commits with every sha256 right."""
+and the dataset commits with every sha256 right.
+
+Memory: a stage that allocates past the worker's --memory-limit fails with a message naming the
+limit, is retried per max_attempts, and the job fails with that message."""
 import os
 import shutil
 import subprocess
 import tempfile
 import unittest
 
-from harness import Client, Server, make_block, sha256_bytes, upload_file
+from harness import Client, Server, Worker, make_block, sha256_bytes, upload_file, wait_job
 
 MIB = 1024 * 1024
 
@@ -91,6 +95,41 @@ class DiskFullTest(unittest.TestCase):
         code, report, err = self.server.tool("fsck", "--data", self.server.data_dir, "--deep")
         self.assertEqual(code, 0, (report, err))
         self.assertEqual(report["problems"], [], report)
+
+
+class MemoryLimitTest(unittest.TestCase):
+    def setUp(self):
+        self.server = Server(config={"max_attempts": 2, "backoff_cap_seconds": 1},
+                             extra_args=["--enable-test-stages"]).start()
+        self.user = self.server.token("acme")
+        self.worker = Worker(self.server.url, self.server.token("acme", worker=True),
+                             extra_args=["--memory-limit", str(1024 * MIB)])
+
+    def tearDown(self):
+        self.worker.stop()
+        self.server.cleanup()
+
+    def test_a_stage_over_the_memory_limit_fails_the_job_with_that_message(self):
+        manifest, files = make_block(None, n_images=6, width=64, height=48)
+        c = Client(self.server.url, self.user)
+        ds = c.post("/v1/datasets", body=manifest).json()["id"]
+        for rel, data in files.items():
+            upload_file(c, ds, rel, data)
+        self.assertEqual(c.post(f"/v1/datasets/{ds}/commit").status, 200)
+        r = c.post("/processes/reconstruct/execution",
+                   body={"dataset": ds, "options": {"stages": ["validate", "testing_sleep"],
+                                                     "testing": {"seconds": 0, "memory_mb": 3072}}})
+        self.assertEqual(r.status, 201, r)
+        status = wait_job(c, r.json()["jobID"], timeout=120)
+        self.assertEqual(status["status"], "failed", status)
+        expected = f"stage exceeded memory limit of {1024 * MIB} bytes"
+        self.assertIn(expected, status["message"], status)
+        stage = {s["name"]: s for s in status["stages"]}["testing_sleep"]
+        self.assertEqual(stage["status"], "failed", stage)
+        self.assertEqual(stage["attempts"], 2, stage)  # retried once, as max_attempts says
+        self.assertEqual({s["name"]: s for s in status["stages"]}["validate"]["status"],
+                         "successful")
+        c.close()
 
 
 if __name__ == "__main__":
