@@ -447,6 +447,8 @@ paths:
           $ref: '#/components/responses/NotFound'
         '409':
           $ref: '#/components/responses/Conflict'
+        '429':
+          $ref: '#/components/responses/TooManyRequests'
 
         '4XX':
           $ref: '#/components/responses/ClientError'
@@ -1168,6 +1170,12 @@ components:
             $ref: '#/components/schemas/Problem'
     TooLarge:
       description: The body or file exceeds the server's limit.
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    TooManyRequests:
+      description: The tenant already has as many jobs accepted or running as its quota allows.
       content:
         application/problem+json:
           schema:

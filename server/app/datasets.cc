@@ -468,6 +468,7 @@ class FileUploadSink : public BodySink {
   std::optional<std::string> expected_sha256;
   bool hash_from_start = false;       // the hasher sees every byte of the file
   bool expected_from_header = false;  // expected_sha256 came from X-Content-SHA256
+  int64_t quota_end = INT64_MAX;      // the tenant's byte quota ends at this file offset
 
   absl::Status Write(const char* data, size_t size) override {
     received_ += static_cast<int64_t>(size);
@@ -483,6 +484,13 @@ class FileUploadSink : public BodySink {
     if (total && end > *total) {
       return HttpError(400, "body-too-long",
                        Cat("the body runs past the file's size of ", *total, " bytes"), path_);
+    }
+    if (end > quota_end) {
+      return HttpError(413, "quota-exceeded",
+                       Cat("the tenant's storage quota of ", owner_.limits_.tenant_max_bytes,
+                           " bytes is used up; the bytes before offset ", quota_end,
+                           " are kept: delete a dataset or ask for a larger quota, then resume"),
+                       path_);
     }
     if (end > owner_.limits_.max_file_bytes) {
       return HttpError(
@@ -722,6 +730,11 @@ absl::StatusOr<std::unique_ptr<BodySink>> Datasets::OpenFileUpload(const std::st
     sink->stored = s.Int(2);
     complete = s.Int(3) == 1;
     if (complete) expected = s.OptText(4);
+    if (limits_.tenant_max_bytes > 0 && !complete) {
+      // This file may grow to the offset where the tenant's quota runs out.
+      sink->quota_end =
+          sink->stored + std::max<int64_t>(0, limits_.tenant_max_bytes - TenantBytes(c, tenant));
+    }
     return absl::OkStatus();
   });
   if (!checked.ok()) return checked;  // the sink's destructor releases the lock
@@ -749,6 +762,14 @@ absl::StatusOr<std::unique_ptr<BodySink>> Datasets::OpenFileUpload(const std::st
     return HttpError(
         400, "size-mismatch",
         Cat("the upload says the file has ", *total, " bytes but the manifest says ", *size), path);
+  }
+  if (total && *total > sink->quota_end) {
+    return HttpError(413, "quota-exceeded",
+                     Cat("the file (", *total,
+                         " bytes) does not fit into what is left of the "
+                         "tenant's storage quota of ",
+                         limits_.tenant_max_bytes, " bytes"),
+                     path);
   }
   if (total && *total > limits_.max_file_bytes) {
     return HttpError(413, "file-too-large",
@@ -884,6 +905,17 @@ Response Datasets::ArchiveFinish(const std::string& id, const fs::path& archive)
   ArchiveLimits limits;
   limits.max_file_bytes = limits_.max_file_bytes;
   limits.max_total_bytes = limits_.max_archive_bytes * 4;
+  if (limits_.tenant_max_bytes > 0) {
+    int64_t used = 0;
+    absl::Status counted = store_.Read([&](Conn& c) {
+      auto t = c.Prepare("SELECT tenant_id FROM datasets WHERE id = ?").BindAll(id);
+      if (t.Step()) used = TenantBytes(c, t.Text(0));
+      return absl::OkStatus();
+    });
+    if (!counted.ok()) return ProblemResponse(counted);
+    limits.max_total_bytes =
+        std::min(limits.max_total_bytes, std::max<int64_t>(0, limits_.tenant_max_bytes - used));
+  }
   auto extracted = ExtractArchive(archive, expected, staging, limits);
   auto cleanup = [&] {
     std::error_code ec;
@@ -940,6 +972,15 @@ Response Datasets::ArchiveFinish(const std::string& id, const fs::path& archive)
   out["stored"] = stored;
   out["ignored_entries"] = extracted->ignored_entries;
   return JsonResponse(200, out);
+}
+
+int64_t Datasets::TenantBytes(Conn& c, const std::string& tenant) {
+  auto s = c.Prepare(
+                "SELECT coalesce(sum(CASE WHEN f.complete = 1 THEN coalesce(f.size, "
+                "f.stored_bytes) ELSE f.stored_bytes END), 0) FROM files f JOIN datasets d ON "
+                "d.id = f.dataset_id WHERE d.tenant_id = ?")
+               .BindAll(tenant);
+  return s.Step() ? s.Int(0) : 0;
 }
 
 absl::Status Datasets::Reconcile() {

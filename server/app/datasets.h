@@ -26,6 +26,7 @@ namespace citymesh::server {
 struct DatasetLimits {
   int64_t max_file_bytes = int64_t{64} << 30;
   int64_t max_archive_bytes = int64_t{256} << 30;
+  int64_t tenant_max_bytes = 0;  // dataset bytes stored per tenant; 0 = unlimited
 };
 
 struct UploadOffset {
@@ -69,6 +70,8 @@ class Datasets {
   friend class ArchiveUploadSink;
 
   absl::StatusOr<nlohmann::json> Render(Conn& c, const std::string& id, bool with_files);
+  // Dataset bytes the tenant stores (complete files and partial uploads), for the quota.
+  static int64_t TenantBytes(Conn& c, const std::string& tenant);
   absl::Status CheckOwned(Conn& c, const std::string& tenant, const std::string& id,
                           std::string* status = nullptr);
   // Per-file upload locks, so two requests never append to the same .part at once. A second

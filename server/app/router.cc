@@ -178,6 +178,10 @@ absl::Status LoadConfigFile(const std::string& path, ServerConfig& config) {
           s = number(value, lkey, config.idle_timeout_seconds, "limits.");
         else if (lkey == "body_timeout_seconds")
           s = number(value, lkey, config.body_timeout_seconds, "limits.");
+        else if (lkey == "tenant_max_bytes")
+          s = number(value, lkey, config.tenant_max_bytes, "limits.");
+        else if (lkey == "tenant_max_active_jobs")
+          s = number(value, lkey, config.tenant_max_active_jobs, "limits.");
         else
           return absl::InvalidArgumentError(Cat("--config ", path, ": unknown key limits.", lkey));
         if (!s.ok()) return s;
@@ -262,10 +266,12 @@ absl::StatusOr<std::unique_ptr<App>> App::Open(const fs::path& data_dir, ServerC
   scheduler_options.max_attempts = app->config_.max_attempts;
   scheduler_options.backoff_cap_seconds = app->config_.backoff_cap_seconds;
   scheduler_options.enable_test_stages = app->config_.enable_test_stages;
+  scheduler_options.tenant_max_active_jobs = app->config_.tenant_max_active_jobs;
   app->scheduler_ = std::make_unique<Scheduler>(*app->store_, app->layout_, scheduler_options);
   DatasetLimits limits;
   limits.max_file_bytes = app->config_.max_file_bytes;
   limits.max_archive_bytes = app->config_.max_archive_bytes;
+  limits.tenant_max_bytes = app->config_.tenant_max_bytes;
   app->datasets_ = std::make_unique<Datasets>(*app->store_, app->layout_, limits);
   if (absl::Status reconciled = app->datasets_->Reconcile(); !reconciled.ok()) return reconciled;
   if (absl::Status reaped = app->scheduler_->ReapExpiredLeases(); !reaped.ok()) return reaped;

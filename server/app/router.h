@@ -24,10 +24,14 @@ struct ServerConfig {
   int max_attempts = 3;
   int backoff_cap_seconds = 60;
   bool enable_test_stages = false;
-  int64_t max_body_bytes = int64_t{64} << 20;     // buffered (JSON) request bodies
-  int64_t max_file_bytes = int64_t{64} << 30;     // one dataset file or task output
-  int64_t max_archive_bytes = int64_t{256} << 30; // one archive upload
+  int64_t max_body_bytes = int64_t{64} << 20;      // buffered (JSON) request bodies
+  int64_t max_file_bytes = int64_t{64} << 30;      // one dataset file or task output
+  int64_t max_archive_bytes = int64_t{256} << 30;  // one archive upload
   int64_t max_header_bytes = 16 * 1024;
+  // Per-tenant quotas; 0 = unlimited. Bytes of dataset files stored (complete or partial), and
+  // jobs accepted or running at once.
+  int64_t tenant_max_bytes = 0;
+  int tenant_max_active_jobs = 0;
   int header_timeout_seconds = 30;
   int idle_timeout_seconds = 60;
   int body_timeout_seconds = 60;
@@ -37,7 +41,8 @@ struct ServerConfig {
 
 // Reads a --config JSON file: {"lease_seconds", "max_attempts", "backoff_cap_seconds",
 // "limits": {"max_body_bytes", "max_file_bytes", "max_archive_bytes", "max_header_bytes",
-// "header_timeout_seconds", "idle_timeout_seconds", "body_timeout_seconds"}, "io_threads"}.
+// "header_timeout_seconds", "idle_timeout_seconds", "body_timeout_seconds", "tenant_max_bytes",
+// "tenant_max_active_jobs"}, "io_threads"}.
 // Unknown keys are refused, naming them.
 absl::Status LoadConfigFile(const std::string& path, ServerConfig& config);
 

@@ -167,6 +167,20 @@ absl::StatusOr<nlohmann::json> Scheduler::Submit(const std::string& tenant,
               "/commit) before starting a job"),
           "/dataset");
     }
+    if (options_.tenant_max_active_jobs > 0) {
+      auto active = c.Prepare(
+                         "SELECT count(*) FROM jobs WHERE tenant_id = ? AND status IN "
+                         "('accepted', 'running')")
+                        .BindAll(tenant);
+      int64_t count = active.Step() ? active.Int(0) : 0;
+      if (count >= options_.tenant_max_active_jobs) {
+        return HttpError(429, "too-many-jobs",
+                         Cat("this tenant has ", count,
+                             " jobs accepted or running, the most it "
+                             "may have at once; submit again when one has finished"),
+                         "/dataset");
+      }
+    }
     int64_t now = Now();
     c.Prepare(
          "INSERT INTO jobs (id, tenant_id, dataset_id, status, options_json, created_ms, "

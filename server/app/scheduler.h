@@ -28,6 +28,7 @@ struct SchedulerOptions {
   int max_attempts = 3;
   int backoff_cap_seconds = 60;
   bool enable_test_stages = false;
+  int tenant_max_active_jobs = 0;           // jobs accepted or running per tenant; 0 = unlimited
   std::function<int64_t()> now_ms = NowMs;  // injectable for tests
 };
 
@@ -116,11 +117,10 @@ class Scheduler {
   void FailJob(Conn& c, const std::string& job, const std::string& stage,
                const std::string& message, int64_t now);
   // One attempt of a task ended without success: re-queue with back-off or fail the job.
-  void AttemptFailed(Conn& c, const std::string& task, const std::string& message,
-                     bool retryable, const char* outcome, int64_t now,
-                     std::vector<std::string>& touched);
-  void AddEvent(Conn& c, const std::string& job, const std::string& kind,
-                const std::string& text, int64_t now);
+  void AttemptFailed(Conn& c, const std::string& task, const std::string& message, bool retryable,
+                     const char* outcome, int64_t now, std::vector<std::string>& touched);
+  void AddEvent(Conn& c, const std::string& job, const std::string& kind, const std::string& text,
+                int64_t now);
   int64_t Now() const { return options_.now_ms(); }
 
   Store& store_;

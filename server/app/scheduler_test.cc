@@ -257,5 +257,21 @@ TEST(Scheduler, TestStagesNeedTheFlag) {
   for (const auto& stage : job.json()["stages"]) EXPECT_NE(stage["name"], "testing_sleep");
 }
 
+TEST(Scheduler, TenantActiveJobQuotaAnswers429UntilAJobEnds) {
+  ServerConfig config = Harness::WithTestStages();
+  config.tenant_max_active_jobs = 1;
+  Harness h(config);
+  std::string first = h.Submit({{"stages", {"validate"}}});
+  std::string dataset = h.ReadyDataset();
+  auto refused = h.Json("POST", "/processes/reconstruct/execution",
+                        {{"dataset", dataset}, {"options", {{"stages", {"validate"}}}}});
+  EXPECT_EQ(refused.status, 429) << refused.body;
+  EXPECT_NE(refused.body.find("too-many-jobs"), std::string::npos) << refused.body;
+  EXPECT_EQ(h.Call("DELETE", "/jobs/" + first).status, 200);
+  auto accepted = h.Json("POST", "/processes/reconstruct/execution",
+                         {{"dataset", dataset}, {"options", {{"stages", {"validate"}}}}});
+  EXPECT_EQ(accepted.status, 201) << accepted.body;
+}
+
 }  // namespace
 }  // namespace citymesh::server

@@ -226,5 +226,39 @@ TEST(Uploads, DeleteIsRefusedWhileAJobRuns) {
   EXPECT_EQ(h.Call("DELETE", "/v1/datasets/" + dataset).status, 409);
 }
 
+TEST(Uploads, TheTenantByteQuotaRefusesWhatDoesNotFitAndKeepsWhatDid) {
+  ServerConfig config;
+  config.tenant_max_bytes = 12000;  // block.json (< 2000 bytes) + a.jpg (10000) fit; b.jpg not
+  Harness h(config);
+  std::string id = h.CreateDataset();
+  std::string base = "/v1/datasets/" + id + "/files/images/";
+  EXPECT_EQ(h.Call("PUT", base + "a.jpg", Harness::ImageA()).status, 200);
+  auto refused = h.Call("PUT", base + "b.jpg", Harness::ImageB());
+  EXPECT_EQ(refused.status, 413) << refused.body;
+  EXPECT_NE(refused.body.find("quota-exceeded"), std::string::npos) << refused.body;
+  // Chunks without a declared total: the one that would pass the quota is refused, the
+  // acknowledged ones before it stay.
+  EXPECT_EQ(h.Call("PUT", base + "b.jpg", Harness::ImageB().substr(0, 300),
+                   {{"content-range", "bytes 0-299/*"}})
+                .status,
+            200);
+  auto chunked = h.Call("PUT", base + "b.jpg", Harness::ImageB().substr(300, 3700),
+                        {{"content-range", "bytes 300-3999/*"}});
+  EXPECT_EQ(chunked.status, 413) << chunked.body;
+  EXPECT_EQ(h.Call("HEAD", base + "b.jpg").header("Upload-Offset"), "300");
+  // What was stored before is intact, and another tenant has its own quota.
+  auto files = h.Call("GET", "/v1/datasets/" + id).json()["files"];
+  bool a_complete = false;
+  for (const auto& f : files) a_complete |= f["path"] == "images/a.jpg" && f["complete"] == true;
+  EXPECT_TRUE(a_complete) << files.dump();
+  auto theirs = h.Json("POST", "/v1/datasets", Harness::Block(), &h.other());
+  ASSERT_EQ(theirs.status, 201);
+  EXPECT_EQ(h.Call("PUT",
+                   "/v1/datasets/" + theirs.json()["id"].get<std::string>() + "/files/images/a.jpg",
+                   Harness::ImageA(), {}, &h.other())
+                .status,
+            200);
+}
+
 }  // namespace
 }  // namespace citymesh::server
