@@ -7,11 +7,17 @@ For each operation the spec lists, with its path filled from real resources of t
     not exist (same status, same problem type), so a tenant cannot even learn that the id exists;
     on collections (GET /v1/datasets, GET /jobs) globex sees none of acme's ids.
 Every refusal is problem+json. Afterwards acme's dataset, job and running task are untouched.
-The operation list comes from the spec, so a new endpoint is covered the day it is specified."""
+The operation list comes from the spec, so a new endpoint is covered the day it is specified.
+
+Slow clients (slowloris): hundreds of connections that dribble their headers are closed after the
+header timeout and never delay other clients."""
 import json
 import os
+import socket
 import subprocess
+import time
 import unittest
+import urllib.parse
 
 from harness import SOURCE_DIR, Client, Server, make_block, upload_file
 
@@ -145,6 +151,58 @@ class IsolationTest(unittest.TestCase):
                    body={"lease_id": self.task["lease_id"], "progress": 0.5})
         self.assertEqual(r.status, 200, r)
         w.close()
+
+
+class SlowClientTest(unittest.TestCase):
+    SLOW = 300
+    HEADER_TIMEOUT_S = 2
+
+    def setUp(self):
+        self.server = Server(
+            config={"limits": {"header_timeout_seconds": self.HEADER_TIMEOUT_S}}).start()
+
+    def tearDown(self):
+        self.server.cleanup()
+
+    def test_dribbling_headers_are_cut_off_and_do_not_delay_others(self):
+        url = urllib.parse.urlparse(self.server.url)
+        host, port = url.hostname, url.port
+        slow = []
+        for _ in range(self.SLOW):
+            s = socket.create_connection((host, port), timeout=5)
+            s.sendall(b"GET /health HTTP/1.1\r\nHost: x\r\n")
+            slow.append(s)
+        started = time.time()
+        worst = 0.0
+        c = Client(self.server.url)
+        while time.time() - started < self.HEADER_TIMEOUT_S + 2:
+            for s in slow:  # one more header line each, never the blank line that ends them
+                try:
+                    s.sendall(b"X-Slow: 1\r\n")
+                except OSError:
+                    pass
+            t = time.time()
+            r = c.get("/health", record=False)
+            worst = max(worst, time.time() - t)
+            self.assertEqual(r.status, 200)
+            time.sleep(0.25)
+        c.close()
+        self.assertLess(worst, 1.0, "a normal request waited behind the slow clients")
+        # Every slow connection has been closed by the server by now.
+        still_open = 0
+        for s in slow:
+            s.settimeout(0.5)
+            try:
+                if s.recv(1024):
+                    still_open += 1  # answered instead of cut off: also not held open
+                    continue
+            except socket.timeout:
+                still_open += 1
+            except OSError:
+                pass
+            finally:
+                s.close()
+        self.assertEqual(still_open, 0, f"{still_open} of {self.SLOW} slow connections still open")
 
 
 if __name__ == "__main__":
