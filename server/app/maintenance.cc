@@ -74,6 +74,33 @@ absl::StatusOr<int64_t> NormaliseBlobPaths(Store& store, const BlobLayout& layou
   return changed;
 }
 
+absl::StatusOr<int64_t> RemoveUnrecordedStaging(Store& store, const BlobLayout& layout) {
+  std::set<std::string> recorded;
+  absl::Status read = store.Read([&](Conn& c) {
+    for (auto s = c.Prepare("SELECT blob_path FROM task_outputs"); s.Step();) {
+      recorded.insert(layout.Resolve(s.Text(0)).lexically_normal().string());
+    }
+    return absl::OkStatus();
+  });
+  if (!read.ok()) return read;
+  int64_t removed = 0;
+  std::error_code ec;
+  fs::path jobs = layout.root() / "jobs";
+  if (!fs::is_directory(jobs, ec)) return removed;
+  for (const auto& job : fs::directory_iterator(jobs, ec)) {
+    fs::path staging = job.path() / "staging";
+    if (!fs::is_directory(staging, ec)) continue;
+    std::vector<fs::path> stale;
+    for (auto it = fs::recursive_directory_iterator(staging, ec);
+         !ec && it != fs::recursive_directory_iterator(); it.increment(ec)) {
+      if (it->is_directory(ec)) continue;
+      if (!recorded.count(it->path().lexically_normal().string())) stale.push_back(it->path());
+    }
+    for (const fs::path& p : stale) removed += fs::remove(p, ec) ? 1 : 0;
+  }
+  return removed;
+}
+
 // ---- fsck -------------------------------------------------------------------------------------
 
 bool FsckReport::clean() const {

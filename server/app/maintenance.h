@@ -41,6 +41,11 @@ class DataDirLock {
 // relative to the data directory) as relative ones. Returns how many rows changed.
 absl::StatusOr<int64_t> NormaliseBlobPaths(Store& store, const BlobLayout& layout);
 
+// At start-up: removes files under jobs/*/staging that no task_outputs row records (an output
+// upload cut off by a crash, before its row was committed); a worker re-uploads them under its
+// lease. Returns how many were removed.
+absl::StatusOr<int64_t> RemoveUnrecordedStaging(Store& store, const BlobLayout& layout);
+
 struct FsckOptions {
   bool repair = false;  // fix what can be fixed; needs the DataDirLock (server stopped)
   bool deep = false;    // also re-hash every complete file and artifact (reads every byte)

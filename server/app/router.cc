@@ -275,6 +275,9 @@ absl::StatusOr<std::unique_ptr<App>> App::Open(const fs::path& data_dir, ServerC
   app->datasets_ = std::make_unique<Datasets>(*app->store_, app->layout_, limits);
   if (absl::Status reconciled = app->datasets_->Reconcile(); !reconciled.ok()) return reconciled;
   if (absl::Status reaped = app->scheduler_->ReapExpiredLeases(); !reaped.ok()) return reaped;
+  if (auto staged = RemoveUnrecordedStaging(*app->store_, app->layout_); !staged.ok()) {
+    return staged.status();
+  }
   return app;
 }
 
