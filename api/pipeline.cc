@@ -23,9 +23,16 @@ const std::vector<StageSpec>& PipelineStages() {
       {.name = "dense", .depends_on = {"sfm"}, .cost_weight = 12, .testing_only = false},
       {.name = "fuse", .depends_on = {"dense"}, .cost_weight = 3, .testing_only = false},
       {.name = "mesh", .depends_on = {"fuse"}, .cost_weight = 4, .testing_only = false},
-      // The texture stage (issue [E]) will come between mesh and export; until then export
-      // colours the mesh from the fused cloud.
+      // Per-face views, Potts smoothing, seam levelling, atlases (issue [E] item 1); export
+      // writes its textured OBJs into the glb, tiles and model.obj.
+      {.name = "texture", .depends_on = {"sfm", "mesh"}, .cost_weight = 2, .testing_only = false},
       {.name = "export",
+       .depends_on = {"sfm", "fuse", "mesh", "texture"},
+       .cost_weight = 1,
+       .testing_only = false},
+      // The accuracy report (issue [G]): reference LiDAR against the mesh, GCP residuals, SfM
+      // figures from sfm.json, the fused cloud against truth; stage times from the summaries.
+      {.name = "evaluate",
        .depends_on = {"sfm", "fuse", "mesh"},
        .cost_weight = 1,
        .testing_only = false},

@@ -95,11 +95,13 @@ TEST(SchemasTest, ReportWithIssue8Keys) {
                           "median_m": 0.03, "rmse_m": 0.05, "p90_m": 0.08}}]},
     "stages": [{"name": "validate", "seconds": 0.4, "peak_rss_mb": 12.5}]})");
   EXPECT_TRUE(ValidateAgainstSchema("report", report).ok());
-  EXPECT_TRUE(ValidateAgainstSchema("report", json::object()).ok());
+  // The evaluate stage exists: the members issue 8 names are required.
+  EXPECT_FALSE(ValidateAgainstSchema("report", json::object()).ok());
+  json drone = report;
+  drone["sfm"]["images"]["drone"] = {{"total", 1}, {"registered", 1}};
+  EXPECT_EQ(FieldOf(ValidateAgainstSchema("report", drone)), "/sfm/images/drone");
   report["mesh"]["regions"][0]["cmd"]["mean_m"] = -1;
   EXPECT_EQ(FieldOf(ValidateAgainstSchema("report", report)), "/mesh/regions/0/cmd/mean_m");
-  report = json::parse(R"({"sfm": {"images": {"drone": {"total": 1}}}})");
-  EXPECT_EQ(FieldOf(ValidateAgainstSchema("report", report)), "/sfm/images/drone");
 }
 
 TEST(SchemasTest, PointerTokensAreEscaped) {

@@ -23,6 +23,7 @@
 #include "api/problem.h"
 #include "api/schemas.h"
 #include "api/sha256.h"
+#include "cli/evaluate_command.h"
 #include "cli/process.h"
 #include "cli/progress_bar.h"
 #include "cli/upload_plan.h"
@@ -635,6 +636,18 @@ int RunBlock(const RunOptions& options) {
     return ReportError(s);
   }
   if (options.keep_data) std::fprintf(stderr, "data kept in %s\n", data_dir.c_str());
+  // A simulated block's truth/ is not part of the dataset (block.json does not name it), so the
+  // job's report has no truth scores; the same evaluation adds them here, where truth is at hand.
+  if (fs::is_regular_file(options.block_dir / "truth" / "cameras.json", error) &&
+      fs::is_regular_file(options.out_dir / "report.json", error)) {
+    std::fprintf(stderr, "simulated block: scoring the result against %s\n",
+                 (options.block_dir / "truth").c_str());
+    EvaluateCommandOptions evaluate;
+    evaluate.result_dir = options.out_dir;
+    evaluate.truth_dir = options.block_dir / "truth";
+    evaluate.block_dir = options.block_dir;
+    if (int code = EvaluateResult(evaluate); code != kExitOk) return code;
+  }
   return kExitOk;
 }
 
@@ -698,6 +711,16 @@ int CitymeshMain(int argc, char** argv) {
   run_cmd->add_flag("--enable-test-stages", run.enable_test_stages,
                     "start the embedded server with testing stages (tests only)");
 
+  EvaluateCommandOptions evaluate;
+  std::string evaluate_result, truth_dir, evaluate_block;
+  CLI::App* evaluate_cmd = app.add_subcommand(
+      "evaluate", "re-score a finished result folder: report.json, report.html, cmd.ply, cmd.glb");
+  evaluate_cmd->add_option("RESULT_DIR", evaluate_result, "result folder (citymesh run/fetch)")
+      ->required();
+  evaluate_cmd->add_option("--truth", truth_dir, "simulator truth folder (BLOCK/truth)");
+  evaluate_cmd->add_option("--block", evaluate_block,
+                           "block folder (default: the parent of --truth)");
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -726,6 +749,12 @@ int CitymeshMain(int argc, char** argv) {
     }
   }
 
+  if (evaluate_cmd->parsed()) {
+    evaluate.result_dir = evaluate_result;
+    evaluate.truth_dir = truth_dir;
+    evaluate.block_dir = evaluate_block;
+    return EvaluateResult(evaluate);
+  }
   if (run_cmd->parsed()) {
     run.extra_options = extra_options;
     run.block_dir = block_dir;

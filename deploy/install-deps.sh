@@ -21,6 +21,9 @@ packages=(
   libgtest-dev libgmock-dev libbenchmark-dev wrk curl jq zip unzip tar python3
   # the SfM baseline of the benchmarks and the COLMAP-model test (model_analyzer)
   colmap
+  # the accuracy report's tests: CloudCompare's cloud-to-mesh distance as the reference, and
+  # report.html rendered in headless Chromium (npm playwright-core drives it)
+  cloudcompare chromium
 )
 
 missing=()

@@ -3,11 +3,19 @@ if(TARGET citymesh_evaluate AND TARGET citymesh_api)
   add_citymesh_executable(citymesh-sfm-score
     SOURCES sfm_score.cc DEPS citymesh_evaluate citymesh_api CLI11::CLI11)
 endif()
-if(TARGET citymesh_evaluate_surface AND TARGET citymesh_sfm_model)
+if(TARGET citymesh_evaluate_report)
   citymesh_require_opencv()
   add_citymesh_executable(citymesh-dense-score
     SOURCES dense_score.cc
-    DEPS citymesh_evaluate_surface citymesh_dense_cloud citymesh_sfm_model citymesh_api CLI11::CLI11
-         opencv_imgcodecs)
+    DEPS citymesh_evaluate_report citymesh_evaluate_surface citymesh_dense_cloud citymesh_sfm_model
+         citymesh_api CLI11::CLI11 opencv_imgcodecs)
   target_include_directories(citymesh-dense-score SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+endif()
+if(TARGET citymesh_texture)
+  citymesh_require_opencv()
+  add_citymesh_executable(citymesh-texture-score
+    SOURCES texture_score.cc
+    DEPS citymesh_texture citymesh_dense_cloud citymesh_sfm_model nlohmann_json::nlohmann_json
+         CLI11::CLI11 opencv_core opencv_imgproc opencv_imgcodecs)
+  target_include_directories(citymesh-texture-score SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 endif()

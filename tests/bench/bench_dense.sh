@@ -45,6 +45,8 @@ score() {  # score NAME CLOUD MESH
     --cloud "$2" --mesh "$3" >"$work/$1.json"
 }
 score default "$work/run/dense.ply" "$work/run/mesh.ply"
+# The evaluate stage's distances (cmd.ply) against CloudCompare's on the same points and mesh.
+python3 "$(dirname "$0")/cloudcompare_agreement.py" "$work/run"
 
 # 3. ablations: a task directory for one stage over chosen depth maps, run by stage-exec.
 stage_dir() {  # stage_dir STAGE DIR OPTIONS_JSON

@@ -5,15 +5,14 @@
 //                        [--cloud RESULT/dense.ply] [--mesh RESULT/mesh.ply]
 //
 // Cloud: per platform, the unsigned distance of the fused points to the true surface
-// (truth/mesh.ply) — median, P90, the count farther than 0.25 m, and the median over the platform's GSD (truth/gsd.json: aerial
-// nadir GSD, terrestrial GSD at 10 m) — and, per report region of the block, the share of
-// reference LiDAR points within 5 cm of a fused point.
-// Mesh: per region, the unsigned distance from the reference LiDAR points to the mesh (mean,
-// median, P90), and the mesh area inside the block (the union box of its regions, which is where
-// the truth is complete) over the true area there.
-// Moving objects: a fused point more than 0.1 m off the static true surface that projects, with
-// the true camera, into the true moving-object mask (truth/moving/) of an image of the platform
-// that measured it is a "ghost" of a car or pedestrian; the ghost count is printed.
+// (truth/mesh.ply) — median, P90, the count farther than 0.25 m, and the median over the platform's
+// GSD (truth/gsd.json: aerial nadir GSD, terrestrial GSD at 10 m) — and, per report region of the
+// block, the share of reference LiDAR points within 5 cm of a fused point. Mesh: per region, the
+// unsigned distance from the reference LiDAR points to the mesh (mean, median, P90), and the mesh
+// area inside the block (the union box of its regions, which is where the truth is complete) over
+// the true area there. Moving objects: a fused point more than 0.1 m off the static true surface
+// that projects, with the true camera, into the true moving-object mask (truth/moving/) of an image
+// of the platform that measured it is a "ghost" of a car or pedestrian; the ghost count is printed.
 // Clouds and meshes are in the job's local frame; --origin moves them into block coordinates.
 #include <CLI/CLI.hpp>
 #include <algorithm>
@@ -25,8 +24,9 @@
 #include "api/block.h"
 #include "nlohmann/json.hpp"
 #include "worker/dense/cloud/cloud.h"
-#include "worker/dense/cloud/ply.h"
 #include "worker/dense/cloud/point_index.h"
+#include "worker/evaluate/reference_cloud.h"
+#include "worker/evaluate/regions.h"
 #include "worker/evaluate/surface_distance.h"
 #include "worker/sfm/model/camera.h"
 
@@ -51,21 +51,6 @@ Eigen::Vector3d Vec(const nlohmann::json& j) {
   return {j.at(0).get<double>(), j.at(1).get<double>(), j.at(2).get<double>()};
 }
 
-struct Region {
-  std::string name;
-  AxisBox box;
-  bool Contains(const Eigen::Vector3d& p) const {
-    return (p.array() >= box.min.array()).all() && (p.array() <= box.max.array()).all();
-  }
-};
-
-double Quantile(std::vector<double> values, double q) {
-  if (values.empty()) return 0;
-  const size_t k = std::min(values.size() - 1, static_cast<size_t>(q * values.size()));
-  std::nth_element(values.begin(), values.begin() + k, values.end());
-  return values[k];
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -84,22 +69,14 @@ int main(int argc, char** argv) {
     const Eigen::Vector3d origin = Vec(ReadJson(origin_file).at("origin"));
     const nlohmann::json block_json = ReadJson(block / "block.json");
     const nlohmann::json gsd = ReadJson(block / "truth" / "gsd.json");
-    std::vector<Region> regions;
-    AxisBox extent{Eigen::Vector3d::Constant(1e300), Eigen::Vector3d::Constant(-1e300)};
-    for (const auto& r : block_json.value("regions", nlohmann::json::array())) {
-      Region region{r.at("name").get<std::string>(), {Vec(r.at("min")), Vec(r.at("max"))}};
-      extent.min = extent.min.cwiseMin(region.box.min);
-      extent.max = extent.max.cwiseMax(region.box.max);
-      regions.push_back(region);
-    }
+    const citymesh::api::Block block_meta = OrDie(citymesh::api::ParseBlock(block_json));
+    const std::vector<citymesh::evaluate::NamedBox> regions =
+        citymesh::evaluate::RegionsOf(block_meta);
+    const AxisBox extent = citymesh::evaluate::UnionBox(regions);
     const TriangleMesh truth = OrDie(citymesh::dense::ReadMeshPly(block / "truth" / "mesh.ply"));
-    const citymesh::dense::PlyTable lidar_table =
-        OrDie(citymesh::dense::ReadPly(block / "reference" / "lidar.ply"));
-    std::vector<Eigen::Vector3d> lidar(lidar_table.num_vertices);
-    for (size_t i = 0; i < lidar.size(); ++i) {
-      lidar[i] = {lidar_table.vertex.at("x")[i], lidar_table.vertex.at("y")[i],
-                  lidar_table.vertex.at("z")[i]};
-    }
+    if (!block_meta.reference) throw std::runtime_error("block.json has no reference cloud");
+    const std::vector<Eigen::Vector3d> lidar =
+        OrDie(citymesh::evaluate::ReadReferenceCloud(block / block_meta.reference->file));
     nlohmann::json out = {{"block", block.filename().string()}};
 
     if (!cloud_file.empty()) {
@@ -109,27 +86,24 @@ int main(int argc, char** argv) {
       const std::vector<double> distances =
           OrDie(citymesh::evaluate::PointToMeshDistances(points, truth));
       nlohmann::json per_platform = nlohmann::json::object();
-      const char* names[3] = {"aerial", "mms", "backpack"};
-      for (int k = 0; k < 3; ++k) {
-        std::vector<double> d;
+      for (const auto& [name, stats] : citymesh::evaluate::DistancesByPlatform(cloud, distances)) {
+        const double platform_gsd = name == "aerial"
+                                        ? gsd.at("aerial").at("nadir_gsd_m").get<double>()
+                                        : gsd.at(name).at("gsd_m_at_10m").get<double>();
+        int64_t far = 0;
         for (size_t i = 0; i < points.size(); ++i) {
-          if (static_cast<int>(cloud.points[i].platform) == k) d.push_back(distances[i]);
+          far +=
+              citymesh::api::PlatformName(cloud.points[i].platform) == name && distances[i] > 0.25;
         }
-        const double platform_gsd = k == 0 ? gsd.at("aerial").at("nadir_gsd_m").get<double>()
-                                           : gsd.at(names[k]).at("gsd_m_at_10m").get<double>();
-        const double median = Quantile(d, 0.5);
-        const int64_t far = std::count_if(d.begin(), d.end(), [](double v) { return v > 0.25; });
-        per_platform[names[k]] = {{"points", d.size()},
-                                  {"farther_than_0_25m", far},
-                                  {"median_m", median},
-                                  {"p90_m", Quantile(d, 0.9)},
-                                  {"gsd_m", platform_gsd},
-                                  {"median_over_gsd", d.empty() ? 0 : median / platform_gsd}};
+        per_platform[name] = {
+            {"points", stats.count},    {"farther_than_0_25m", far},
+            {"median_m", stats.median}, {"p90_m", stats.p90},
+            {"gsd_m", platform_gsd},    {"median_over_gsd", stats.median / platform_gsd}};
       }
       // Ghosts of moving objects (see the top of the file).
       {
-        const citymesh::api::Block cameras = OrDie(
-            citymesh::api::ParseTruthCameras(ReadJson(block / "truth" / "cameras.json")));
+        const citymesh::api::Block cameras =
+            OrDie(citymesh::api::ParseTruthCameras(ReadJson(block / "truth" / "cameras.json")));
         std::vector<size_t> off_surface;
         for (size_t i = 0; i < points.size(); ++i) {
           if (distances[i] > 0.1) off_surface.push_back(i);
@@ -166,7 +140,7 @@ int main(int argc, char** argv) {
       nlohmann::json coverage = nlohmann::json::object();
       std::vector<uint32_t> nearest;
       std::vector<float> squared;
-      for (const Region& region : regions) {
+      for (const citymesh::evaluate::NamedBox& region : regions) {
         int64_t inside = 0, covered = 0;
         for (const Eigen::Vector3d& p : lidar) {
           if (!region.Contains(p)) continue;
@@ -179,9 +153,8 @@ int main(int argc, char** argv) {
       }
       out["cloud"] = {{"points", points.size()},
                       {"moving_object_ghosts", out["moving_object_ghosts"]},
-                      {"farther_than_0_25m",
-                       std::count_if(distances.begin(), distances.end(),
-                                     [](double v) { return v > 0.25; })},
+                      {"farther_than_0_25m", std::count_if(distances.begin(), distances.end(),
+                                                           [](double v) { return v > 0.25; })},
                       {"per_platform", per_platform},
                       {"lidar_coverage", coverage},
                       {"coverage_m", coverage_m}};
@@ -193,13 +166,10 @@ int main(int argc, char** argv) {
       const auto index = OrDie(citymesh::evaluate::SurfaceDistanceIndex::Build(mesh));
       const std::vector<double> distances = OrDie(index->Distances(lidar));
       nlohmann::json per_region = nlohmann::json::object();
-      for (const Region& region : regions) {
-        std::vector<double> d;
-        for (size_t i = 0; i < lidar.size(); ++i) {
-          if (region.Contains(lidar[i])) d.push_back(distances[i]);
-        }
-        per_region[region.name] = citymesh::evaluate::ComputeDistanceStats(d).ToJson();
-        per_region[region.name].erase("histogram");
+      for (const citymesh::evaluate::RegionDistances& r :
+           citymesh::evaluate::DistancesByRegion(lidar, distances, regions, 1.0, 20)) {
+        per_region[r.region.name] = r.stats.ToJson();
+        per_region[r.region.name].erase("histogram");
       }
       const double area = citymesh::evaluate::MeshAreaInBox(mesh, extent);
       const double true_area = citymesh::evaluate::MeshAreaInBox(truth, extent);

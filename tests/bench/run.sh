@@ -13,3 +13,4 @@ if [ -x "$top/tests/sim/bench_sim.sh" ]; then
 fi
 bash "$here/bench_sfm.sh" "$build"
 bash "$here/bench_dense.sh" "$build"
+bash "$here/bench_texture.sh" "$build"

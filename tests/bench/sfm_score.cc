@@ -14,32 +14,8 @@
 #include "nlohmann/json.hpp"
 #include "worker/evaluate/pose_error.h"
 
-namespace {
-
 using citymesh::evaluate::CameraPose;
-
-Eigen::Vector3d ReadVector(const nlohmann::json& j) {
-  return {j.at(0).get<double>(), j.at(1).get<double>(), j.at(2).get<double>()};
-}
-
-Eigen::Matrix3d ReadMatrix(const nlohmann::json& rows) {
-  Eigen::Matrix3d m;
-  for (int r = 0; r < 3; ++r) m.row(r) = ReadVector(rows.at(r)).transpose();
-  return m;
-}
-
-std::vector<CameraPose> PosesOfBlock(const citymesh::api::Block& block) {
-  std::vector<CameraPose> poses;
-  for (const citymesh::api::Image& image : block.images) {
-    const citymesh::api::Sensor* sensor = citymesh::api::FindSensor(block, image.sensor);
-    poses.push_back({image.file,
-                     sensor ? std::string(citymesh::api::PlatformName(sensor->platform)) : "",
-                     image.center, image.world_from_cam});
-  }
-  return poses;
-}
-
-}  // namespace
+using citymesh::evaluate::PosesOfBlock;
 
 int main(int argc, char** argv) {
   CLI::App app("camera pose error of an SfM result against true cameras, as JSON");
@@ -60,12 +36,10 @@ int main(int argc, char** argv) {
       throw std::runtime_error(truth_file + ": " + std::string(truth.status().message()));
     std::vector<CameraPose> estimate;
     if (poses_json.value("format", "") == "citymesh-sfm-step/1") {
-      for (const nlohmann::json& image : poses_json.at("images")) {
-        if (!image.value("registered", true)) continue;
-        estimate.push_back({image.at("file").get<std::string>(), image.value("platform", ""),
-                            ReadVector(image.at("center")),
-                            ReadMatrix(image.at("world_from_cam"))});
-      }
+      auto step = citymesh::evaluate::PosesOfSfmStep(poses_json);
+      if (!step.ok())
+        throw std::runtime_error(poses_file + ": " + std::string(step.status().message()));
+      estimate = std::move(*step);
     } else {
       auto block = citymesh::api::ParseBlock(poses_json);
       if (!block.ok())

@@ -1,6 +1,6 @@
 """End-to-end: the tiny simulated block (aerial oblique rig, MMS, backpack) through every stage
-of a default job (validate, features, match, sfm, dense, fuse, mesh, export) with `citymesh run`, scored
-against the simulator's truth.
+of a default job (validate, features, match, sfm, dense, fuse, mesh, ..., export, evaluate) with
+`citymesh run`, scored against the simulator's truth.
 
 The assertions are what the pipeline achieves today on this block, as regression guards; the
 issues' goals (issue 4 and issue 5, "Must show") are printed as JSON next to them and are not
@@ -48,6 +48,11 @@ class PipelineTinyTest(unittest.TestCase):
                 [os.path.join(BIN, "citymesh-dense-score"), "--block", BLOCK, "--origin", origin,
                  "--cloud", cloud, "--mesh", mesh],
                 check=True, capture_output=True, text=True, timeout=600).stdout)
+
+        cls.report = None
+        if os.path.exists(os.path.join(cls.out, "report.json")):
+            with open(os.path.join(cls.out, "report.json")) as f:
+                cls.report = json.load(f)
 
     @classmethod
     def tearDownClass(cls):
@@ -123,6 +128,33 @@ class PipelineTinyTest(unittest.TestCase):
         self.assertEqual(tileset["asset"]["version"], "1.1")
         self.assertEqual(len(tileset["root"]["transform"]), 16)  # EPSG:2326 → ECEF placement
 
+    def test_texture_stage_textures_the_glb(self):
+        with open(os.path.join(self.out, "texture.json")) as f:
+            texture = json.load(f)
+        with open(os.path.join(self.out, "export.json")) as f:
+            export = json.load(f)
+        print(json.dumps({"texture_tiny": {
+            "faces": texture["faces"], "faces_textured": texture["faces_textured"],
+            "atlases": texture["atlases"], "seconds": texture["seconds"],
+            "draco_ratio_without_textures": export["glb"]["compression_ratio"],
+            "glb_texture_bytes": export["glb"]["texture_bytes"]}}))
+        for name in ("mesh.obj", "mesh.mtl", "mesh_atlas0.jpg", "mesh_lod1.obj"):
+            self.assertTrue(os.path.exists(os.path.join(self.out, "texture", name)), name)
+        self.assertTrue(export["textured"], export)
+        self.assertFalse(export["colored"], export)  # texture replaces the vertex colours
+        # Regression guards: on tiny7, 99.6 % of the faces have a view; the rest a flat colour.
+        self.assertGreaterEqual(texture["faces_textured"], 0.95 * texture["faces"], texture)
+        self.assertLess(texture["seconds"], 30, texture)
+        self.assertLessEqual(export["glb"]["compression_ratio"], 0.2, export["glb"])
+        self.assertGreater(export["glb"]["texture_bytes"], 0, export["glb"])
+        # The glb's JSON chunk: a base-colour texture with an embedded JPEG.
+        with open(os.path.join(self.out, "model.glb"), "rb") as f:
+            data = f.read()
+        length = int.from_bytes(data[12:16], "little")
+        gltf = json.loads(data[20:20 + length])
+        self.assertEqual(gltf["images"][0]["mimeType"], "image/jpeg")
+        self.assertIn("baseColorTexture", gltf["materials"][0]["pbrMetallicRoughness"])
+
     def test_dense_cloud_and_mesh_against_truth(self):
         self.assertIsNotNone(self.dense_score, self.log[-4000:])
         cloud, mesh = self.dense_score["cloud"], self.dense_score["mesh"]
@@ -151,6 +183,87 @@ class PipelineTinyTest(unittest.TestCase):
         self.assertLessEqual(cloud["per_platform"]["aerial"]["median_over_gsd"], 1.0, cloud)
         self.assertGreater(mesh["faces"], 1000, mesh)
         self.assertLessEqual(mesh["area_ratio"], 1.3, mesh)
+
+    def test_evaluate_stage_report(self):
+        """The evaluate stage's report.json (issue 8): valid against its schema, and its figures
+        are the ones the scoring tools above compute independently from the same files."""
+        self.assertIsNotNone(self.report, self.log[-4000:])
+        for name in ("report.html", "cmd.ply", "cmd.glb", "evaluate.json"):
+            self.assertTrue(os.path.exists(os.path.join(self.out, name)), name)
+        modules = os.path.join(os.environ["CITYMESH_SOURCE_DIR"], "tools", "node_modules")
+        ajv = os.path.join(modules, ".bin", "ajv")
+        if os.path.exists(ajv):
+            schema = os.path.join(os.environ["CITYMESH_SOURCE_DIR"], "api", "schemas",
+                                  "report.schema.json")
+            run = subprocess.run([ajv, "validate", "--spec=draft7", "--all-errors", "-s", schema,
+                                  "-d", os.path.join(self.out, "report.json")],
+                                 capture_output=True, text=True, timeout=120)
+            self.assertEqual(run.returncode, 0, run.stdout + run.stderr)
+        # Cloud-to-mesh per region: the same distances as citymesh-dense-score's.
+        self.assertIsNotNone(self.dense_score, self.log[-4000:])
+        regions = {r["name"]: r["cmd"] for r in self.report["mesh"]["regions"]}
+        for name, score in self.dense_score["mesh"]["lidar_to_mesh"].items():
+            self.assertEqual(regions[name]["count"], score["count"], name)
+            self.assertAlmostEqual(regions[name]["mean_m"], score["mean_m"], places=9, msg=name)
+            self.assertAlmostEqual(regions[name]["p90_m"], score["p90_m"], places=9, msg=name)
+        # SfM figures: sfm.json's. The server uploads only the files block.json names, so the
+        # job's evaluate task has no truth/; `citymesh run` re-scores the fetched result against
+        # the block's truth/ with the same code (citymesh evaluate --truth).
+        sfm = self.report["sfm"]
+        for platform, count in self.summary["registered_by_platform"].items():
+            self.assertEqual(sfm["images"][platform]["registered"], count, platform)
+        self.assertAlmostEqual(sfm["reprojection_rmse_px"], self.summary["reprojection_rmse_px"])
+        self.assertAlmostEqual(sfm["check_points"]["rmse_m"], self.summary["check"]["rmse_3d_m"])
+        for platform in ("aerial", "mms", "backpack"):
+            self.assertGreater(sfm["truth"][platform]["images"], 0, platform)
+        self.assertIn("truth", self.report["mesh"])
+        # Time and peak memory of the stages whose summaries the evaluate task receives.
+        stages = {s["name"]: s for s in self.report["stages"]}
+        for name in ("sfm", "fuse", "mesh", "evaluate"):
+            self.assertIn(name, stages)
+            self.assertGreater(stages[name]["seconds"], 0, name)
+            self.assertGreater(stages[name]["peak_rss_mb"], 1, name)
+        print(json.dumps({"report_tiny": {
+            "cmd_mean_m": {n: r["mean_m"] for n, r in regions.items()},
+            "stages": {n: [round(s["seconds"], 1), round(s["peak_rss_mb"])]
+                       for n, s in stages.items()}}}))
+
+    def test_citymesh_evaluate_rescores_with_every_stage(self):
+        """`citymesh evaluate` (issue 8 item 4) on the fetched result: the same distances as the
+        stage, and every stage's time from the summaries in the folder."""
+        self.assertIsNotNone(self.report, self.log[-4000:])
+        rescored = tempfile.mkdtemp(prefix="citymesh-e2e-evaluate-")
+        try:
+            shutil.copytree(os.path.join(self.out, "sfm"), os.path.join(rescored, "sfm"))
+            for name in os.listdir(self.out):
+                if name.endswith(".json") or name in ("mesh.ply", "dense.ply"):
+                    shutil.copy(os.path.join(self.out, name), rescored)
+            run = subprocess.run([os.path.join(BIN, "citymesh"), "evaluate", rescored, "--truth",
+                                  os.path.join(BLOCK, "truth")],
+                                 capture_output=True, text=True, timeout=300)
+            self.assertEqual(run.returncode, 0, run.stdout + run.stderr)
+            with open(os.path.join(rescored, "report.json")) as f:
+                report = json.load(f)
+            self.assertEqual(report["mesh"]["regions"], self.report["mesh"]["regions"])
+            # Pose error against the truth: citymesh-sfm-score's figures on the same poses.
+            final = score(os.path.join(self.out, "sfm", "steps", "final.json"),
+                          os.path.join(BLOCK, "truth", "cameras.json"))
+            for platform in ("aerial", "mms", "backpack"):
+                truth = report["sfm"]["truth"][platform]
+                self.assertAlmostEqual(truth["center_rmse_m"], final[platform]["center_rmse_m"],
+                                       places=9)
+                self.assertAlmostEqual(truth["rotation_rmse_deg"],
+                                       final[platform]["rotation_rmse_deg"], places=9)
+            self.assertAlmostEqual(report["mesh"]["truth"]["area_ratio"],
+                                   self.dense_score["mesh"]["area_ratio"], places=9)
+            names = [s["name"] for s in report["stages"]]
+            for name in ("validate", "features", "match", "sfm", "dense", "fuse", "mesh",
+                         "export", "evaluate"):
+                self.assertIn(name, names)
+            self.assertIn("alley", run.stdout)
+        finally:
+            shutil.rmtree(rescored, ignore_errors=True)
+
 
 if __name__ == "__main__":
     unittest.main()

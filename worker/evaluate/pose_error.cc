@@ -40,7 +40,44 @@ struct Accumulator {
   }
 };
 
+Eigen::Vector3d ReadVector(const nlohmann::json& j) {
+  return {j.at(0).get<double>(), j.at(1).get<double>(), j.at(2).get<double>()};
+}
+
 }  // namespace
+
+std::vector<CameraPose> PosesOfBlock(const api::Block& block) {
+  std::vector<CameraPose> poses;
+  for (const api::Image& image : block.images) {
+    const api::Sensor* sensor = api::FindSensor(block, image.sensor);
+    poses.push_back({image.file, sensor ? std::string(api::PlatformName(sensor->platform)) : "",
+                     image.center, image.world_from_cam});
+  }
+  return poses;
+}
+
+absl::StatusOr<std::vector<CameraPose>> PosesOfSfmStep(const nlohmann::json& step) {
+  if (step.value("format", "") != "citymesh-sfm-step/1") {
+    return absl::InvalidArgumentError("/format: expected \"citymesh-sfm-step/1\"");
+  }
+  std::vector<CameraPose> poses;
+  const nlohmann::json images = step.value("images", nlohmann::json::array());
+  for (size_t i = 0; i < images.size(); ++i) {
+    const nlohmann::json& image = images[i];
+    try {
+      if (!image.value("registered", true)) continue;
+      CameraPose pose{image.at("file").get<std::string>(), image.value("platform", ""),
+                      ReadVector(image.at("center")), Eigen::Matrix3d::Identity()};
+      for (int r = 0; r < 3; ++r) {
+        pose.world_from_cam.row(r) = ReadVector(image.at("world_from_cam").at(r)).transpose();
+      }
+      poses.push_back(std::move(pose));
+    } catch (const nlohmann::json::exception& e) {
+      return absl::InvalidArgumentError("/images/" + std::to_string(i) + ": " + e.what());
+    }
+  }
+  return poses;
+}
 
 nlohmann::json PoseErrorSummary::ToJson() const {
   nlohmann::json json = {{"similarity_scale", similarity_scale}};

@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "api/block.h"
 #include "nlohmann/json.hpp"
 
 namespace citymesh::evaluate {
@@ -42,6 +43,13 @@ struct PoseErrorSummary {
   double similarity_scale = 1;                         // when aligned
   nlohmann::json ToJson() const;
 };
+
+// The poses of a block.json or truth/cameras.json (platform from the image's sensor).
+std::vector<CameraPose> PosesOfBlock(const api::Block& block);
+
+// The registered images of a citymesh-sfm-step/1 file (sfm/steps/<step>.json, block CRS), which
+// the sfm stage writes after each step. InvalidArgument naming the member at fault.
+absl::StatusOr<std::vector<CameraPose>> PosesOfSfmStep(const nlohmann::json& step);
 
 // Matches `estimate` to `truth` by file. InvalidArgument when no image matches, or when
 // alignment is asked for with fewer than 3 matched images.

@@ -264,6 +264,28 @@ nlohmann::json ExportSummary::ToJson() const {
   return j;
 }
 
+absl::Status ReadTexturedMeshes(const std::filesystem::path& texture_dir, ExportInputs* inputs) {
+  if (!std::filesystem::exists(texture_dir / "mesh.obj")) return absl::OkStatus();
+  absl::StatusOr<ExportMesh> full = ReadObj(texture_dir / "mesh.obj");
+  if (!full.ok()) return full.status();
+  if (!full->textured()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat((texture_dir / "mesh.obj").string(), ": has no texture coordinates"));
+  }
+  std::vector<ExportMesh> lods;
+  for (size_t lod = 1; lod <= inputs->lods.size(); ++lod) {
+    const std::filesystem::path path = texture_dir / absl::StrCat("mesh_lod", lod, ".obj");
+    if (!std::filesystem::exists(path)) break;
+    absl::StatusOr<ExportMesh> m = ReadObj(path);
+    if (!m.ok()) return m.status();
+    lods.push_back(std::move(*m));
+  }
+  inputs->textured = std::move(*full);
+  inputs->textured_lods.clear();
+  if (lods.size() == inputs->lods.size()) inputs->textured_lods = std::move(lods);
+  return absl::OkStatus();
+}
+
 absl::StatusOr<ExportSummary> RunExport(const ExportOptions& options, const ExportInputs& inputs,
                                         Progress& progress) {
   try {

@@ -84,6 +84,12 @@ struct ExportSummary {
   nlohmann::json ToJson() const;
 };
 
+// The texture stage's output in `texture_dir` (texture/mesh.obj and texture/mesh_lod<k>.obj, see
+// worker/texture/texture.h) into inputs->textured and inputs->textured_lods: the LODs only when
+// there is one textured OBJ for each of inputs->lods, so tiles never mix textured and
+// untextured levels. No mesh.obj: OK, nothing set (the untextured path).
+absl::Status ReadTexturedMeshes(const std::filesystem::path& texture_dir, ExportInputs* inputs);
+
 absl::StatusOr<ExportSummary> RunExport(const ExportOptions& options, const ExportInputs& inputs,
                                         Progress& progress);
 

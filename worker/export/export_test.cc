@@ -13,6 +13,7 @@
 
 #include "worker/dense/cloud/cloud.h"
 #include "worker/export/georef.h"
+#include "worker/export/obj.h"
 #include "worker/export/test_meshes.h"
 
 namespace citymesh::exporter {
@@ -326,6 +327,48 @@ TEST_F(ExportTest, TexturedAndColouredMesh) {
   ASSERT_TRUE(root.ok()) << root.status();
   EXPECT_EQ(root->faces.size(), coarse.faces.size());
   EXPECT_EQ(root->images.size(), 1u);
+}
+
+// The texture stage's OBJs (texture/mesh.obj, mesh_lod<k>.obj) through ReadTexturedMeshes: the
+// full mesh always, the LODs only when every LOD has its textured OBJ.
+TEST_F(ExportTest, ReadsTheTextureStageObjs) {
+  ExportMesh full = testing::Terrain(31, 21, 2.0, -30, -20);
+  testing::AddTexture(full, 31, 2);
+  ExportMesh lod = testing::Terrain(11, 11, 6.0, -30, -20);
+  testing::AddTexture(lod, 11, 1);
+  const fs::path tex = dir_ / "texture";
+  fs::create_directories(tex);
+  ExportInputs none = inputs_;
+  ASSERT_TRUE(ReadTexturedMeshes(tex, &none).ok());  // no mesh.obj: the untextured path
+  EXPECT_FALSE(none.textured.has_value());
+  ASSERT_TRUE(WriteObj(full, tex / "mesh.obj", {"test"}).ok());
+  ASSERT_TRUE(WriteObj(lod, tex / "mesh_lod1.obj", {"test"}).ok());
+  ExportInputs two_lods = inputs_;  // mesh_lod1.ply and mesh_lod2.ply, one textured OBJ
+  ASSERT_TRUE(ReadTexturedMeshes(tex, &two_lods).ok());
+  ASSERT_TRUE(two_lods.textured.has_value());
+  EXPECT_EQ(two_lods.textured->faces, full.faces);
+  EXPECT_EQ(two_lods.textured->textures.size(), 2u);
+  EXPECT_TRUE(two_lods.textured_lods.empty());
+  ExportInputs one_lod = inputs_;
+  one_lod.lods.resize(1);
+  ASSERT_TRUE(ReadTexturedMeshes(tex, &one_lod).ok());
+  ASSERT_EQ(one_lod.textured_lods.size(), 1u);
+  EXPECT_EQ(one_lod.textured_lods[0].faces, lod.faces);
+  RecordingProgress progress;
+  absl::StatusOr<ExportSummary> summary = RunExport(options_, one_lod, progress);
+  ASSERT_TRUE(summary.ok()) << summary.status();
+  EXPECT_TRUE(summary->textured);
+  EXPECT_EQ(summary->faces, full.faces.size());
+  // A mesh.obj without texture coordinates is an error naming the file.
+  ExportMesh plain = full;
+  plain.corner_uv.clear();
+  plain.face_texture.clear();
+  plain.textures.clear();
+  ASSERT_TRUE(WriteObj(plain, tex / "mesh.obj", {"test"}).ok());
+  ExportInputs bad = inputs_;
+  const absl::Status s = ReadTexturedMeshes(tex, &bad);
+  EXPECT_FALSE(s.ok());
+  EXPECT_NE(s.message().find("mesh.obj"), std::string::npos) << s;
 }
 
 TEST_F(ExportTest, ErrorsNameTheFileOrField) {

@@ -21,4 +21,11 @@ struct ObjFiles {
 absl::StatusOr<ObjFiles> WriteObj(const ExportMesh& mesh, const std::filesystem::path& obj_path,
                                   const std::vector<std::string>& header);
 
+// Reads what WriteObj writes (the texture stage's texture/mesh.obj): `v` (optionally with RGB),
+// `vt`, triangles `f v/vt ...` or `f v ...`, `usemtl atlas<i>` and the .mtl's `map_Kd` images
+// (JPEG or PNG, beside the .obj). Other statements are ignored; polygons with more than three
+// corners, a face with and without UVs in one file, or an index out of range are
+// InvalidArgument naming the file and line.
+absl::StatusOr<ExportMesh> ReadObj(const std::filesystem::path& obj_path);
+
 }  // namespace citymesh::exporter

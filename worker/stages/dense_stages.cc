@@ -219,7 +219,12 @@ absl::StatusOr<nlohmann::json> RunExportStage(const core::StageContext& context)
   }
   inputs.origin_json = artifacts / "sfm" / "origin.json";
   inputs.output_dir = context.dir.outputs_dir();
-  if (std::filesystem::exists(artifacts / "dense.ply")) {
+  // The texture stage's textured meshes replace mesh.ply and its LODs; without them (texture
+  // not run) the mesh is coloured from the fused cloud.
+  if (absl::Status s = exporter::ReadTexturedMeshes(artifacts / "texture", &inputs); !s.ok()) {
+    return s;
+  }
+  if (!inputs.textured && std::filesystem::exists(artifacts / "dense.ply")) {
     absl::StatusOr<std::vector<std::array<uint8_t, 3>>> colours =
         VertexColours(inputs.mesh, artifacts / "dense.ply");
     if (!colours.ok()) return colours.status();

@@ -44,7 +44,9 @@ StageRegistry BuiltinStages(bool enable_test_stages) {
   registry.Register("dense", RunDenseStage).IgnoreError();
   registry.Register("fuse", RunFuseStage).IgnoreError();
   registry.Register("mesh", RunMeshStage).IgnoreError();
+  registry.Register("texture", RunTextureStage).IgnoreError();
   registry.Register("export", RunExportStage).IgnoreError();
+  registry.Register("evaluate", RunEvaluateStage).IgnoreError();
   if (enable_test_stages) registry.Register("testing_sleep", RunTestingSleepStage).IgnoreError();
   return registry;
 }

@@ -43,5 +43,9 @@ absl::StatusOr<nlohmann::json> RunDenseStage(const core::StageContext& context);
 absl::StatusOr<nlohmann::json> RunFuseStage(const core::StageContext& context);
 absl::StatusOr<nlohmann::json> RunMeshStage(const core::StageContext& context);
 absl::StatusOr<nlohmann::json> RunExportStage(const core::StageContext& context);
+// evaluate_stage.cc
+absl::StatusOr<nlohmann::json> RunEvaluateStage(const core::StageContext& context);
+// texture_stage.cc
+absl::StatusOr<nlohmann::json> RunTextureStage(const core::StageContext& context);
 
 }  // namespace citymesh::stages

@@ -2,12 +2,15 @@
 
 #include <sys/resource.h>
 
+#include <chrono>
 #include <exception>
+#include <fstream>
 #include <iostream>
 #include <new>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "worker/evaluate/stage_resources.h"
 
 namespace citymesh::stages {
 namespace {
@@ -26,6 +29,24 @@ std::string MemoryLimitMessage() {
   return "stage ran out of memory";
 }
 
+// Adds the stage's resources to its summary artifact (outputs/<stage>.json, or
+// <stage>_<index>.json of a fanned-out task) when the stage wrote one, so that the evaluate
+// stage, which receives artifacts but not task summaries, can report them.
+absl::Status AddResourcesToArtifact(const core::TaskDir& dir, const core::Task& task,
+                                    const nlohmann::json& resources) {
+  for (const std::string& name :
+       {absl::StrCat(task.stage, ".json"), absl::StrCat(task.stage, "_", task.index, ".json")}) {
+    const std::filesystem::path path = dir.outputs_dir() / name;
+    if (!std::filesystem::exists(path)) continue;
+    absl::StatusOr<nlohmann::json> json = core::ReadJsonFile(path);
+    if (!json.ok()) return json.status();
+    if (!json->is_object()) continue;
+    (*json)["resources"] = resources;
+    return core::WriteFileAtomically(path, json->dump(2));
+  }
+  return absl::OkStatus();
+}
+
 }  // namespace
 
 int RunStageExec(const StageRegistry& registry, std::string_view stage_name,
@@ -37,6 +58,7 @@ int RunStageExec(const StageRegistry& registry, std::string_view stage_name,
         absl::StrCat("unknown stage '", absl::string_view(stage_name.data(), stage_name.size()),
                      "' (this worker runs: ", absl::StrJoin(registry.Names(), ", "), ")"));
   }
+  const auto start = std::chrono::steady_clock::now();
   core::TaskDir dir(task_dir);
   absl::StatusOr<core::Task> task = dir.ReadTask();
   if (!task.ok()) return Fail(core::kStageUsageError, task.status().message());
@@ -48,6 +70,12 @@ int RunStageExec(const StageRegistry& registry, std::string_view stage_name,
         return Fail(core::kStageOutOfMemory, MemoryLimitMessage());
       }
       return Fail(core::ExitCodeFor(summary.status()), summary.status().message());
+    }
+    // Time and peak memory of this process, which ran only this task (issue [G]).
+    const nlohmann::json resources = evaluate::ProcessResources(start);
+    if (summary->is_object()) (*summary)["resources"] = resources;
+    if (absl::Status s = AddResourcesToArtifact(dir, *task, resources); !s.ok()) {
+      return Fail(core::kStageFailed, s.message());
     }
     if (absl::Status s = dir.WriteSummary(*summary); !s.ok()) {
       return Fail(core::kStageFailed, s.message());

@@ -9,6 +9,7 @@
 #include "worker/core/task_dir.h"
 #include "worker/stages/registry.h"
 #include "worker/stages/stage_exec.h"
+#include "worker/stages/stage_io.h"
 
 namespace citymesh::stages {
 namespace {
@@ -19,10 +20,11 @@ using ::testing::HasSubstr;
 TEST(StageRegistry, BuiltinStagesAreInThePipeline) {
   EXPECT_THAT(BuiltinStages(false).Names(),
               ElementsAre("validate", "features", "match", "sfm", "dense", "fuse", "mesh",
-                          "export"));
+                          "texture", "export", "evaluate"));
   StageRegistry with_tests = BuiltinStages(true);
-  EXPECT_THAT(with_tests.Names(), ElementsAre("validate", "features", "match", "sfm", "dense",
-                                              "fuse", "mesh", "export", "testing_sleep"));
+  EXPECT_THAT(with_tests.Names(),
+              ElementsAre("validate", "features", "match", "sfm", "dense", "fuse", "mesh",
+                          "texture", "export", "evaluate", "testing_sleep"));
   EXPECT_TRUE(with_tests.Find("testing_sleep")->testing_only);
   for (const std::string& name : with_tests.Names()) {
     EXPECT_NE(api::FindStage(name), nullptr) << name;
@@ -111,6 +113,38 @@ TEST_F(StageExecTest, OutOfMemoryAndExceptionsBecomeExitCodes) {
                             })
                   .ok());
   EXPECT_EQ(Exec(throwing, "validate"), core::kStageFailed);
+}
+
+// Every task reports its time and peak memory (issue [G]): in the task summary and in the stage's
+// summary artifact, which is all the evaluate stage receives of earlier stages.
+TEST_F(StageExecTest, ResourcesGoIntoTheSummaryAndTheSummaryArtifact) {
+  StageRegistry registry;
+  ASSERT_TRUE(registry
+                  .Register("validate",
+                            [](const core::StageContext& context) {
+                              std::vector<char> touched(64 << 20, 1);  // 64 MiB resident
+                              return WriteSummaryArtifact(context.dir, "validate.json",
+                                                          {{"touched", touched[12345]}});
+                            })
+                  .ok());
+  ASSERT_EQ(Exec(registry, "validate"), core::kStageOk);
+  const nlohmann::json summary = *dir_->ReadSummary();
+  ASSERT_TRUE(summary.contains("resources")) << summary.dump();
+  EXPECT_GE(summary["resources"]["peak_rss_mb"].get<double>(), 64.0);
+  EXPECT_GE(summary["resources"]["seconds"].get<double>(), 0.0);
+  EXPECT_GE(summary["resources"]["cpu_seconds"].get<double>(), 0.0);
+  absl::StatusOr<nlohmann::json> artifact = core::ReadJsonFile(root_ / "outputs/validate.json");
+  ASSERT_TRUE(artifact.ok());
+  EXPECT_EQ((*artifact)["resources"], summary["resources"]);
+  EXPECT_EQ((*artifact)["touched"], 1);
+}
+
+TEST_F(StageExecTest, EvaluateOptionsAreCheckedWithTheirPointer) {
+  fs::create_directories(root_ / "inputs/dataset");
+  task_.options = {{"evaluate", {{"histogram_bins", 0}}}};
+  EXPECT_EQ(Exec(BuiltinStages(false), "evaluate"), core::kStageDataError);
+  task_.options = {{"evaluate", {{"histogram_binz", 20}}}};
+  EXPECT_EQ(Exec(BuiltinStages(false), "evaluate"), core::kStageDataError);
 }
 
 }  // namespace

@@ -39,31 +39,6 @@ double PeakMemoryMb() {
   return 0;
 }
 
-// A block mask at the working size: area-averaged, so a reduced pixel is usable only if every
-// full-size pixel under it is (as the features stage reads masks: 255 = usable).
-absl::StatusOr<cv::Mat> ReadMask(const api::Block& block, const api::Image& image,
-                                 const fs::path& dataset_dir, cv::Size full, cv::Size work) {
-  const api::Sensor* sensor = api::FindSensor(block, image.sensor);
-  const std::optional<std::string>& file =
-      image.mask ? image.mask : (sensor ? sensor->mask : std::nullopt);
-  if (!file) return cv::Mat();
-  cv::Mat mask = cv::imread((dataset_dir / *file).string(), cv::IMREAD_UNCHANGED);
-  if (mask.empty() || mask.channels() != 1 || mask.depth() != CV_8U) {
-    return absl::InvalidArgumentError(
-        absl::StrCat(image.file, ": mask ", *file, " missing or not 8-bit single channel"));
-  }
-  if (mask.size() != full) {
-    return absl::InvalidArgumentError(
-        absl::StrCat(image.file, ": mask ", *file, " does not have the image's size"));
-  }
-  cv::Mat usable = mask == 255;
-  if (work != full) {
-    cv::resize(usable, usable, work, 0, 0, cv::INTER_AREA);
-    usable = usable == 255;
-  }
-  return usable;
-}
-
 // Sparse points that project into the camera's image (in front of it), occlusion ignored: the
 // stand-in for the reference's own points when the model gave it none (terrestrial images
 // placed through their rig may have no triangulated observation).
@@ -109,6 +84,29 @@ absl::StatusOr<LoadedView> LoadView(const api::Block& block, const api::Image& i
 }
 
 }  // namespace
+
+absl::StatusOr<cv::Mat> ReadMask(const api::Block& block, const api::Image& image,
+                                 const fs::path& dataset_dir, cv::Size full, cv::Size work) {
+  const api::Sensor* sensor = api::FindSensor(block, image.sensor);
+  const std::optional<std::string>& file =
+      image.mask ? image.mask : (sensor ? sensor->mask : std::nullopt);
+  if (!file) return cv::Mat();
+  cv::Mat mask = cv::imread((dataset_dir / *file).string(), cv::IMREAD_UNCHANGED);
+  if (mask.empty() || mask.channels() != 1 || mask.depth() != CV_8U) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(image.file, ": mask ", *file, " missing or not 8-bit single channel"));
+  }
+  if (mask.size() != full) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(image.file, ": mask ", *file, " does not have the image's size"));
+  }
+  cv::Mat usable = mask == 255;
+  if (work != full) {
+    cv::resize(usable, usable, work, 0, 0, cv::INTER_AREA);
+    usable = usable == 255;
+  }
+  return usable;
+}
 
 absl::Status DenseOptions::Check() const {
   if (max_image_size_px < 64 || max_image_size_px > 20000) {

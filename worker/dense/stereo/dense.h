@@ -127,6 +127,14 @@ std::vector<int> DenseNeighbors(const DenseOptions& options, const sfm::ColmapMo
 // RADIAL); InvalidArgument for other models or non-zero k4..k6.
 absl::StatusOr<sfm::Intrinsics> IntrinsicsFromColmap(const sfm::ColmapCamera& camera);
 
+// The block mask of `image` (its own, else its sensor's; empty Mat when neither has one) at
+// the working size `work`: area-averaged, so a reduced pixel is usable only if every full-size
+// pixel under it is (255 = usable, as the features stage reads masks). The error names the
+// image and the mask file.
+absl::StatusOr<cv::Mat> ReadMask(const api::Block& block, const api::Image& image,
+                                 const std::filesystem::path& dataset_dir, cv::Size full,
+                                 cv::Size work);
+
 absl::StatusOr<DenseSummary> RunDense(const DenseOptions& options, const DenseInputs& inputs,
                                       Progress& progress);
 
