@@ -128,6 +128,28 @@ class PipelineTinyTest(unittest.TestCase):
         self.assertEqual(tileset["asset"]["version"], "1.1")
         self.assertEqual(len(tileset["root"]["transform"]), 16)  # EPSG:2326 → ECEF placement
 
+    def test_glb_renders_in_three_js_in_headless_chromium(self):
+        """What a portal does with model.glb (issue 6): three.js GLTFLoader + DRACOLoader in
+        Debian's Chromium, offline, no console errors, a textured mesh, non-uniform pixels."""
+        source = os.environ["CITYMESH_SOURCE_DIR"]
+        modules = os.path.join(source, "tools", "node_modules")
+        for needed in ("three", "playwright-core"):
+            if not os.path.isdir(os.path.join(modules, needed)):
+                self.fail(f"npm {needed} missing: run deploy/install-deps.sh")
+        if not os.path.exists("/usr/bin/chromium"):
+            self.fail("/usr/bin/chromium missing: run deploy/install-deps.sh")
+        glb = os.path.join(self.out, "model.glb")
+        self.assertTrue(os.path.exists(glb), self.log[-4000:])
+        shot = os.path.join(self.out, "model_three_js.png")
+        run = subprocess.run(["node", os.path.join(source, "tools", "view_glb.mjs"), modules, glb,
+                              shot], capture_output=True, text=True, timeout=300)
+        self.assertEqual(run.returncode, 0, run.stdout + run.stderr)
+        seen = json.loads(run.stdout.strip().splitlines()[-1])
+        self.assertTrue(seen["textured"], seen)
+        self.assertGreater(seen["triangles"], 1000, seen)
+        self.assertEqual(seen["console_errors"], [], seen)
+        print(json.dumps({"three_js_view": seen}))
+
     def test_texture_stage_textures_the_glb(self):
         with open(os.path.join(self.out, "texture.json")) as f:
             texture = json.load(f)
