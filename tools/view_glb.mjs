@@ -9,13 +9,11 @@
 // 1 otherwise; 2 on errors of this script.
 // Usage: node view_glb.mjs NODE_MODULES_DIR model.glb screenshot.png
 import fs from 'node:fs';
-import os from 'node:os';
 import path from 'node:path';
-import {createRequire} from 'node:module';
+
+import {openHeadlessChromium} from './headless_chromium.mjs';
 
 const [modules, glbFile, shotFile] = process.argv.slice(2).map((p) => path.resolve(p));
-const require = createRequire(path.join(modules, 'noop.js'));
-const {chromium} = require('playwright-core');
 const ORIGIN = 'http://citymesh.test';
 const types = {'.js': 'text/javascript', '.wasm': 'application/wasm', '.html': 'text/html',
                '.glb': 'model/gltf-binary'};
@@ -74,18 +72,10 @@ loader.load('/model.glb', (gltf) => {
 }, undefined, (error) => { window.result = {error: String(error)}; });
 </script></body></html>`;
 
-const profile = fs.mkdtempSync(path.join(os.tmpdir(), 'citymesh-glb-browser-'));
-let context;
+let browser;
 try {
-  context = await chromium.launchPersistentContext(profile, {
-    executablePath: '/usr/bin/chromium',
-    headless: true,
-    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
-           '--disable-background-networking', '--disable-component-update', '--disable-sync',
-           '--use-angle=swiftshader', '--enable-unsafe-swiftshader'],
-    viewport: {width: 800, height: 600},
-  });
-  const page = context.pages()[0] || await context.newPage();
+  browser = await openHeadlessChromium(modules, {width: 800, height: 600});
+  const page = browser.page;
   const consoleErrors = [];
   page.on('console', (m) => { if (m.type() === 'error') consoleErrors.push(m.text()); });
   page.on('pageerror', (e) => consoleErrors.push(String(e)));
@@ -122,6 +112,5 @@ try {
   console.error(e);
   process.exitCode = 2;
 } finally {
-  if (context) await context.close();
-  fs.rmSync(profile, {recursive: true, force: true});
+  if (browser) await browser.close();
 }

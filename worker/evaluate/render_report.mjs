@@ -3,27 +3,17 @@
 // {"images": N, "loaded": M, "width": px, "height": px}. M counts images that decoded
 // (complete and naturalWidth > 0). Exit code 1 when not all images loaded, 2 on other errors.
 // Usage: node render_report.mjs NODE_MODULES_DIR report.html screenshot.png
-import fs from 'node:fs';
-import os from 'node:os';
 import path from 'node:path';
-import {createRequire} from 'node:module';
 import {pathToFileURL} from 'node:url';
 
-const [modules, htmlFile, shotFile] = process.argv.slice(2);
-const require = createRequire(path.join(modules, 'noop.js'));
-const {chromium} = require('playwright-core');
+import {openHeadlessChromium} from '../../tools/headless_chromium.mjs';
 
-const profile = fs.mkdtempSync(path.join(os.tmpdir(), 'citymesh-report-browser-'));
-let context;
+const [modules, htmlFile, shotFile] = process.argv.slice(2);
+
+let browser;
 try {
-  context = await chromium.launchPersistentContext(profile, {
-    executablePath: '/usr/bin/chromium',
-    headless: true,
-    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
-           '--disable-background-networking', '--disable-component-update', '--disable-sync'],
-    viewport: {width: 1100, height: 900},
-  });
-  const page = context.pages()[0] || await context.newPage();
+  browser = await openHeadlessChromium(modules, {width: 1100, height: 900});
+  const page = browser.page;
   // The report must be self-contained: any request other than the file itself is a bug.
   const outside = [];
   await page.route('**/*', (route) => {
@@ -48,6 +38,5 @@ try {
   console.error(e);
   process.exitCode = 2;
 } finally {
-  if (context) await context.close();
-  fs.rmSync(profile, {recursive: true, force: true});
+  if (browser) await browser.close();
 }
