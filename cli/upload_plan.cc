@@ -11,6 +11,9 @@ std::vector<Chunk> PlanChunks(uint64_t file_size, uint64_t stored_bytes, uint64_
     if (stored_bytes == 0) chunks.push_back({0, 0});
     return chunks;
   }
+  // Every byte stored but the file not complete (the server stopped between storing the last
+  // chunk and finishing the file): re-sending the last byte makes it verify and finish the file.
+  if (stored_bytes == file_size) chunks.push_back({file_size - 1, 1});
   for (uint64_t offset = stored_bytes; offset < file_size; offset += chunk_bytes) {
     chunks.push_back({offset, std::min(chunk_bytes, file_size - offset)});
   }

@@ -16,7 +16,8 @@ TEST(PlanChunks, SplitsTheRestOfTheFile) {
 TEST(PlanChunks, ResumesFromTheStoredOffset) {
   EXPECT_THAT(PlanChunks(10, 5, 4), ElementsAre(Chunk{5, 4}, Chunk{9, 1}));
   EXPECT_THAT(PlanChunks(10, 9, 4), ElementsAre(Chunk{9, 1}));
-  EXPECT_THAT(PlanChunks(10, 10, 4), IsEmpty());
+  // All stored but not finished: the last byte again, so the server finishes the file.
+  EXPECT_THAT(PlanChunks(10, 10, 4), ElementsAre(Chunk{9, 1}));
   EXPECT_THAT(PlanChunks(10, 11, 4), IsEmpty());  // the caller reports the inconsistency
 }
 

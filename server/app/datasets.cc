@@ -994,6 +994,14 @@ absl::Status Datasets::Reconcile() {
   absl::Status written = store_.Write([&](Conn& c) {
     for (const auto& [id, path] : partial) {
       fs::path part = layout_.DatasetPart(id, path);
+      // A crash between finishing a file (part renamed to its final name) and recording it
+      // leaves the whole file under its final name: it goes back to being the part, so no
+      // acknowledged byte is forgotten and the next request finishes it again.
+      fs::path final_path = layout_.DatasetFile(id, path);
+      std::error_code ec;
+      if (!fs::exists(part, ec) && fs::is_regular_file(final_path, ec)) {
+        DurableRename(final_path, part).IgnoreError();
+      }
       int64_t length = FileSizeOrZero(part);
       if (length > 0) FsyncPath(part).IgnoreError();
       c.Prepare("UPDATE files SET stored_bytes = ? WHERE dataset_id = ? AND path = ?")

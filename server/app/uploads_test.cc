@@ -260,5 +260,34 @@ TEST(Uploads, TheTenantByteQuotaRefusesWhatDoesNotFitAndKeepsWhatDid) {
             200);
 }
 
+TEST(Uploads, AFileFinishedButNotRecordedBeforeACrashIsFinishedByItsLastByteAgain) {
+  Harness h;
+  std::string id = h.CreateDataset();
+  std::string a = Harness::ImageA();
+  std::string target = "/v1/datasets/" + id + "/files/images/a.jpg";
+  ASSERT_EQ(h.Call("PUT", target, a).status, 200);
+  // The crash window: the part was renamed to its final name, the row not yet updated.
+  ASSERT_TRUE(h.app()
+                  .store()
+                  .Write([&](Conn& c) {
+                    c.Prepare("UPDATE files SET complete = 0, sha256 = NULL WHERE path = ?")
+                        .BindAll("images/a.jpg")
+                        .Run();
+                    return absl::OkStatus();
+                  })
+                  .ok());
+  h.Reopen();
+  auto head = h.Call("HEAD", target);
+  EXPECT_EQ(head.header("Upload-Offset"), std::to_string(a.size()));  // nothing forgotten
+  EXPECT_EQ(head.header("X-Upload-Complete"), "false");
+  std::string last = std::to_string(a.size() - 1);
+  auto put =
+      h.Call("PUT", target, a.substr(a.size() - 1),
+             {{"content-range", "bytes " + last + "-" + last + "/" + std::to_string(a.size())}});
+  ASSERT_EQ(put.status, 200) << put.body;
+  EXPECT_EQ(put.json()["complete"], true) << put.body;
+  EXPECT_EQ(put.json()["sha256"], Sha256Hex(a));
+}
+
 }  // namespace
 }  // namespace citymesh::server

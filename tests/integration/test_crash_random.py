@@ -57,8 +57,12 @@ class RandomCrashTest(unittest.TestCase):
             while True:
                 h = retrying(lambda: c.request("HEAD", target, record=False), deadline, "HEAD")
                 offset = int(h.headers.get("upload-offset", "0"))
-                if h.headers.get("x-upload-complete") == "true" or offset >= len(data):
+                if h.headers.get("x-upload-complete") == "true":
                     break
+                if offset >= len(data):
+                    # Every byte stored, the file not finished (killed in between): the last
+                    # byte again makes the server finish it, as the CLI does.
+                    offset = len(data) - 1
                 end = min(offset + 8 * 1024, len(data))
                 try:
                     r = c.put(target, body=data[offset:end], record=False,
@@ -70,7 +74,7 @@ class RandomCrashTest(unittest.TestCase):
                     continue
                 if r.status != 200:
                     raise AssertionError(f"upload of {rel} at {offset}: {r}")
-                if end == len(data):
+                if end == len(data) and r.json().get("complete"):
                     break
         r = retrying(lambda: c.post(f"/v1/datasets/{ds}/commit", record=False), deadline,
                      "commit")
