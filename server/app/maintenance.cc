@@ -132,10 +132,6 @@ nlohmann::json FsckReport::ToJson() const {
 
 namespace {
 
-std::string Relative(const BlobLayout& layout, const fs::path& path) {
-  return layout.StoredPath(path);
-}
-
 struct FileRow {
   std::string dataset, path;
   bool complete = false;
@@ -150,7 +146,7 @@ struct ArtifactRow {
 
 // Every path under `dir` that is a regular file or a symlink (neither belongs there unless the
 // database names it), as paths relative to the data directory.
-void ScanFiles(const BlobLayout& layout, const fs::path& dir, FsckReport& report,
+void ScanFiles(const fs::path& dir, FsckReport& report,
                const std::function<void(const fs::path&)>& visit) {
   std::error_code ec;
   if (!fs::is_directory(dir, ec)) return;
@@ -242,7 +238,7 @@ absl::StatusOr<FsckReport> Fsck(Store& store, const BlobLayout& layout,
     if (f.complete) {
       ++report.files_checked;
       expected_paths.insert(final_path.lexically_normal().string());
-      std::string where = Relative(layout, final_path);
+      std::string where = layout.StoredPath(final_path);
       if (!fs::is_regular_file(fs::symlink_status(final_path, ec))) {
         report.problems.push_back({"file-missing", where,
                                    Cat("dataset ", f.dataset, " lists '", f.path,
@@ -271,7 +267,7 @@ absl::StatusOr<FsckReport> Fsck(Store& store, const BlobLayout& layout,
     ++report.parts_checked;
     expected_paths.insert(part_path.lexically_normal().string());
     int64_t on_disk = FileSizeOrZero(part_path);
-    std::string where = Relative(layout, part_path);
+    std::string where = layout.StoredPath(part_path);
     if (!fs::exists(part_path, ec)) {
       report.problems.push_back({"part-missing", where,
                                  Cat("the partial upload of '", f.path, "' (dataset ", f.dataset,
@@ -319,7 +315,7 @@ absl::StatusOr<FsckReport> Fsck(Store& store, const BlobLayout& layout,
   // runs, an upload in flight also shows here (run with the server stopped for a clean answer).
   std::vector<std::pair<size_t, fs::path>> orphans;  // problem index, path to remove
   auto orphan = [&](const std::string& kind, const fs::path& path, const std::string& detail) {
-    report.problems.push_back({kind, Relative(layout, path), detail, ""});
+    report.problems.push_back({kind, layout.StoredPath(path), detail, ""});
     orphans.emplace_back(report.problems.size() - 1, path);
   };
   std::error_code ec;
@@ -358,7 +354,7 @@ absl::StatusOr<FsckReport> Fsck(Store& store, const BlobLayout& layout,
           continue;
         }
       }
-      ScanFiles(layout, entry.path(), report, visit);
+      ScanFiles(entry.path(), report, visit);
     }
   }
 
