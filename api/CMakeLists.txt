@@ -2,13 +2,14 @@
 # The JSON Schemas are embedded into the library so binaries validate without data files.
 set(CITYMESH_API_SCHEMAS
   schemas/block.schema.json
+  schemas/comparison.schema.json
   schemas/job_request.schema.json
   schemas/job_status.schema.json
   schemas/problem.schema.json
   schemas/report.schema.json)
 
 add_citymesh_library(citymesh_api
-  SOURCES block.cc schemas.cc problem.cc pipeline.cc http_client.cc sha256.cc
+  SOURCES block.cc comparison.cc schemas.cc problem.cc pipeline.cc http_client.cc sha256.cc
   DEPS absl::status absl::statusor absl::strings nlohmann_json::nlohmann_json Boost::headers
        OpenSSL::Crypto citymesh_valijson Eigen3::Eigen Threads::Threads)
 citymesh_embed_files(citymesh_api FUNCTION citymesh::api::internal::EmbeddedSchemaFiles
@@ -16,6 +17,7 @@ citymesh_embed_files(citymesh_api FUNCTION citymesh::api::internal::EmbeddedSche
   FILES ${CITYMESH_API_SCHEMAS})
 
 add_citymesh_test(api block SOURCES block_test.cc DEPS citymesh_api)
+add_citymesh_test(api comparison SOURCES comparison_test.cc DEPS citymesh_api)
 add_citymesh_test(api schemas SOURCES schemas_test.cc DEPS citymesh_api)
 add_citymesh_test(api problem SOURCES problem_test.cc DEPS citymesh_api)
 add_citymesh_test(api pipeline SOURCES pipeline_test.cc DEPS citymesh_api)

@@ -571,4 +571,55 @@ absl::Status CheckRelativePath(std::string_view path) {
   return absl::OkStatus();
 }
 
+absl::StatusOr<std::vector<Platform>> PlatformsOption(const nlohmann::json& job_options) {
+  const std::vector<Platform> all = {Platform::kAerial, Platform::kMms, Platform::kBackpack};
+  if (!job_options.is_object() || !job_options.contains("platforms")) return all;
+  const json& value = job_options["platforms"];
+  auto bad = [](const std::string& why) {
+    return WithField(absl::InvalidArgumentError("/options/platforms: " + why),
+                     "/options/platforms");
+  };
+  if (!value.is_array() || value.empty()) {
+    return bad("expected a non-empty array of \"aerial\", \"mms\", \"backpack\"");
+  }
+  std::set<Platform> chosen;
+  for (const json& item : value) {
+    std::optional<Platform> platform =
+        item.is_string() ? ParsePlatform(item.get<std::string>()) : std::nullopt;
+    if (!platform) return bad("unknown platform " + item.dump() + " (aerial, mms or backpack)");
+    if (!chosen.insert(*platform).second) return bad("platform " + item.dump() + " given twice");
+  }
+  return std::vector<Platform>(chosen.begin(), chosen.end());
+}
+
+absl::StatusOr<Block> RestrictToPlatforms(Block block, const std::vector<Platform>& platforms) {
+  const std::set<Platform> keep(platforms.begin(), platforms.end());
+  std::erase_if(block.sensors, [&](const Sensor& s) { return !keep.count(s.platform); });
+  std::set<std::string> kept_sensors;
+  for (const Sensor& s : block.sensors) kept_sensors.insert(s.id);
+  std::erase_if(block.images, [&](const Image& i) { return !kept_sensors.count(i.sensor); });
+  if (block.images.empty()) {
+    std::string names;
+    for (Platform p : platforms) names += (names.empty() ? "" : ", ") + std::string(PlatformName(p));
+    return absl::FailedPreconditionError(
+        absl::StrCat("the block has no image of the platforms chosen (", names,
+                     "); option /options/platforms"));
+  }
+  std::set<std::string> kept_images;
+  for (const Image& i : block.images) kept_images.insert(i.file);
+  for (Gcp& gcp : block.gcps) {
+    std::erase_if(gcp.observations,
+                  [&](const GcpObservation& o) { return !kept_images.count(o.image); });
+  }
+  return block;
+}
+
+std::vector<Platform> BlockPlatforms(const Block& block) {
+  std::set<Platform> seen;
+  for (const Image& image : block.images) {
+    if (const Sensor* sensor = FindSensor(block, image.sensor)) seen.insert(sensor->platform);
+  }
+  return std::vector<Platform>(seen.begin(), seen.end());
+}
+
 }  // namespace citymesh::api

@@ -136,6 +136,21 @@ std::vector<std::string> BlockFiles(const Block& block);
 const Sensor* FindSensor(const Block& block, std::string_view id);
 const Image* FindImage(const Block& block, std::string_view file);
 
+// The job option "platforms" (job_request.schema.json): the platforms whose images take part.
+// Absent → every platform. InvalidArgument naming "/options/platforms" for a value that is not a
+// non-empty array of distinct platform names.
+absl::StatusOr<std::vector<Platform>> PlatformsOption(const nlohmann::json& job_options);
+
+// The block restricted to `platforms`: images (and their sensors) of other platforms are
+// dropped, and so are GCP observations in dropped images; GCPs, the reference cloud and the
+// regions stay, so the accuracy report of a platform subset is measured against the same truth
+// (the paper's UAV / UAV + MMS / UAV + MMS + backpack comparison, issue [G]).
+// FailedPrecondition when no image is left.
+absl::StatusOr<Block> RestrictToPlatforms(Block block, const std::vector<Platform>& platforms);
+
+// The platforms that have at least one image in the block, in enum order.
+std::vector<Platform> BlockPlatforms(const Block& block);
+
 // A path inside a dataset: relative, '/'-separated, no empty segment, no "." or ".." segment,
 // no NUL, backslash or other control character, at most 1024 bytes. InvalidArgument saying why.
 absl::Status CheckRelativePath(std::string_view path);

@@ -382,5 +382,48 @@ TEST(PlatformTest, NamesRoundTrip) {
   EXPECT_FALSE(ParsePlatform("drone").has_value());
 }
 
+TEST(PlatformsOptionTest, AbsentMeansEveryPlatformAndBadValuesNameTheField) {
+  EXPECT_EQ(PlatformsOption(json::object()).value(),
+            (std::vector<Platform>{Platform::kAerial, Platform::kMms, Platform::kBackpack}));
+  EXPECT_EQ(PlatformsOption(json{{"platforms", {"mms", "aerial"}}}).value(),
+            (std::vector<Platform>{Platform::kAerial, Platform::kMms}));
+  for (const json& bad : {json::array(), json{"aerial", "aerial"}, json{"satellite"}, json(3),
+                          json{1}}) {
+    absl::StatusOr<std::vector<Platform>> p = PlatformsOption(json{{"platforms", bad}});
+    ASSERT_FALSE(p.ok()) << bad;
+    EXPECT_EQ(p.status().code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_EQ(FieldOf(p.status()), "/options/platforms") << p.status();
+  }
+}
+
+TEST(RestrictToPlatformsTest, DropsImagesSensorsAndObservationsOfOtherPlatforms) {
+  absl::StatusOr<Block> b = ParseBlock(CanonicalBlock());
+  ASSERT_TRUE(b.ok()) << b.status();
+  b->gcps[0].observations.push_back({.image = "images/mms/0001.jpg", .u = 10, .v = 20});
+  EXPECT_EQ(BlockPlatforms(*b), (std::vector<Platform>{Platform::kAerial, Platform::kMms}));
+
+  absl::StatusOr<Block> aerial = RestrictToPlatforms(*b, {Platform::kAerial});
+  ASSERT_TRUE(aerial.ok()) << aerial.status();
+  ASSERT_EQ(aerial->images.size(), 1u);
+  EXPECT_EQ(aerial->images[0].file, "images/uav/0001.jpg");
+  ASSERT_EQ(aerial->sensors.size(), 1u);
+  EXPECT_EQ(aerial->sensors[0].id, "uav-nadir");
+  ASSERT_EQ(aerial->gcps.size(), 2u);  // GCPs stay: check points are measured in every subset
+  ASSERT_EQ(aerial->gcps[0].observations.size(), 1u);
+  EXPECT_EQ(aerial->gcps[0].observations[0].image, "images/uav/0001.jpg");
+  EXPECT_TRUE(aerial->reference.has_value());
+  EXPECT_EQ(aerial->regions.size(), 1u);
+  EXPECT_EQ(BlockPlatforms(*aerial), (std::vector<Platform>{Platform::kAerial}));
+
+  absl::StatusOr<Block> both = RestrictToPlatforms(*b, {Platform::kAerial, Platform::kMms});
+  ASSERT_TRUE(both.ok());
+  EXPECT_EQ(*both, *b);
+
+  absl::StatusOr<Block> none = RestrictToPlatforms(*b, {Platform::kBackpack});
+  ASSERT_FALSE(none.ok());
+  EXPECT_EQ(none.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(none.status().message(), HasSubstr("backpack"));
+}
+
 }  // namespace
 }  // namespace citymesh::api

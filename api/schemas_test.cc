@@ -19,7 +19,7 @@ using ::testing::HasSubstr;
 using ::testing::StartsWith;
 
 TEST(SchemasTest, AllSchemasAreEmbeddedDraft07) {
-  EXPECT_THAT(SchemaNames(), ::testing::UnorderedElementsAre("block", "job_request", "job_status",
+  EXPECT_THAT(SchemaNames(), ::testing::UnorderedElementsAre("block", "comparison", "job_request", "job_status",
                                                              "problem", "report"));
   for (std::string_view name : SchemaNames()) {
     json schema = json::parse(SchemaText(name));

@@ -3,7 +3,8 @@
 set(CITYMESH_MIGRATIONS
   0001_initial.sql
   0002_token_labels.sql
-  0003_upload_header_sha.sql)
+  0003_upload_header_sha.sql
+  0004_comparisons.sql)
 
 add_citymesh_library(citymesh_schema
   SOURCES migrations.cc

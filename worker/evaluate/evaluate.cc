@@ -157,6 +157,12 @@ absl::StatusOr<EvaluateSummary> RunEvaluate(const EvaluateOptions& options,
                            {"crs", block.crs},
                            {"origin", {(*origin)[0], (*origin)[1], (*origin)[2]}}};
   if (!inputs.job.empty()) report["job"] = inputs.job;
+  // The platforms whose images took part (job option "platforms"): what a comparison of jobs
+  // (api/comparison.h) labels its columns with.
+  report["platforms"] = nlohmann::json::array();
+  for (api::Platform p : api::BlockPlatforms(block)) {
+    report["platforms"].push_back(std::string(api::PlatformName(p)));
+  }
   report["sfm"] = SfmSection(*sfm_json);
   progress.Report(0.02, "reading the mesh and the reference cloud");
 

@@ -11,7 +11,10 @@
 
 namespace citymesh::stages {
 
-// inputs/dataset/block.json, parsed.
+// inputs/dataset/block.json, parsed and restricted to the job option "platforms"
+// (api::RestrictToPlatforms). Stages reused across the jobs of a dataset (api::StageSpec
+// reusable_per_dataset: features) see every image, because their artifacts are shared by jobs
+// with different platform subsets; every other stage sees only the job's platforms.
 absl::StatusOr<api::Block> ReadTaskBlock(const core::TaskDir& dir);
 
 // Writes `summary` to outputs/<name> and returns it (the task summary).
