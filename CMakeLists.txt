@@ -20,6 +20,7 @@ list(APPEND CMAKE_MODULE_PATH ${PROJECT_SOURCE_DIR}/cmake)
 include(CitymeshCcache)
 include(CitymeshDependencies)
 include(CitymeshHelpers)
+include(CitymeshSanitizers)
 
 enable_testing()
 

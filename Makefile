@@ -8,7 +8,7 @@ BIN := $(BUILD_DIR)/bin
 export CCACHE_BASEDIR := $(CURDIR)
 export CCACHE_NOHASHDIR := 1
 
-.PHONY: deps configure build test demo bench clean
+.PHONY: deps configure build test test-asan demo bench clean
 
 deps:
 	bash deploy/install-deps.sh
@@ -19,9 +19,10 @@ configure: deps
 build: configure
 	cmake --build $(BUILD_DIR) -j $(JOBS)
 
-# All unit, cross-process and end-to-end tests (ctest; names module/name).
+# All unit, cross-process and end-to-end tests (ctest; names module/name), then test-asan.
 test: build
 	cd $(BUILD_DIR) && ctest --output-on-failure -j $(JOBS) --timeout 900
+	$(MAKE) test-asan
 
 # The main job on the embedded default: simulate the tiny block, reconstruct it with an embedded
 # server and local workers, write the results to build/demo/result.
@@ -37,3 +38,35 @@ bench: build
 
 clean:
 	rm -rf $(BUILD_DIR)
+
+# The unit tests of the modules that take user data (manifests, HTTP requests, uploads and
+# archives, the store, PLY / COLMAP / feature files) and the fuzz corpus replays (tests/fuzz/),
+# built with AddressSanitizer + UndefinedBehaviorSanitizer in their own tree; any report fails.
+# Not the cross-process and end-to-end tests (integration/, e2e/, server/binary): they run the
+# whole pipeline, minutes already, several times that under ASan. Not the image and geometry
+# stages either (sfm matching, dense, mesh, texture): their inputs are our own stages' outputs,
+# and building OpenCV/PCL/CGAL/Ceres-heavy code again with ASan would double CI's compile time
+# (so the COLMAP reader, in the Ceres-linked citymesh_sfm_adjust, is replayed and fuzzed in
+# build/ and build-fuzz/ but not here).
+ASAN_BUILD_DIR ?= build-asan
+# Run under ASan so far: api/schemas and the replays. ASAN_MORE_UNIT_TESTS are the rest of the
+# user-data modules, to join ASAN_UNIT_TESTS once each has passed `make test-asan
+# ASAN_UNIT_TESTS="api/schemas $(ASAN_MORE_UNIT_TESTS)"` (not finished before the first commit).
+ASAN_UNIT_TESTS := api/schemas
+ASAN_MORE_UNIT_TESTS := api/block api/problem api/pipeline api/sha256 api/http_client \
+  server/store server/message server/scheduler server/router server/uploads server/archive \
+  server/maintenance schema/migrations cli/upload_plan worker/core dense/cloud sfm/model
+ASAN_FUZZ_TARGETS := block http archive ply
+ASAN_TESTS := $(ASAN_UNIT_TESTS) $(addprefix fuzz/,$(ASAN_FUZZ_TARGETS))
+_asan_empty :=
+_asan_space := $(_asan_empty) $(_asan_empty)
+ASAN_REGEX := ^($(subst $(_asan_space),|,$(strip $(ASAN_TESTS))))$$
+ASAN_BINARIES := $(addsuffix _test,$(subst /,_,$(ASAN_UNIT_TESTS))) \
+  $(addprefix fuzz_,$(ASAN_FUZZ_TARGETS))
+
+test-asan: deps
+	cmake -S . -B $(ASAN_BUILD_DIR) -G Ninja -DCITYMESH_SANITIZE=ON $(CMAKE_FLAGS)
+	cmake --build $(ASAN_BUILD_DIR) -j $(JOBS) --target $(ASAN_BINARIES)
+	cd $(ASAN_BUILD_DIR) && ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 \
+	  UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
+	  ctest --output-on-failure -j $(JOBS) --timeout 900 --no-tests=error -R '$(ASAN_REGEX)'

@@ -38,6 +38,8 @@ x-unmatched-responses:
 tags:
   - name: datasets
     description: Survey blocks and their files (resumable uploads).
+  - name: comparisons
+    description: Accuracy of jobs with different platform subsets, side by side.
   - name: processes
     description: OGC API - Processes process list and description.
   - name: jobs
@@ -376,6 +378,128 @@ paths:
 
         '4XX':
           $ref: '#/components/responses/ClientError'
+  /v1/comparisons:
+    post:
+      tags: [comparisons]
+      operationId: createComparison
+      summary: Compare the accuracy of jobs run with different platform subsets
+      description: |
+        The paper's experiment as a feature (issue [G]): give 2–12 successful jobs of one block,
+        typically run with job options `platforms` `["aerial"]`, `["aerial", "mms"]` and all
+        three; the answer is a table region × platform combination of the cloud-to-mesh distance
+        (from each job's report.json) with the trend per region, stored as a snapshot. The same
+        figures as a page with plots: `/v1/comparisons/{comparisonId}/report.html`.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/ComparisonRequest'
+      responses:
+        '201':
+          description: The comparison.
+          headers:
+            Location:
+              $ref: '#/components/headers/Location'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Comparison'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '409':
+          $ref: '#/components/responses/Conflict'
+        '422':
+          $ref: '#/components/responses/NotComparable'
+        '4XX':
+          $ref: '#/components/responses/ClientError'
+    get:
+      tags: [comparisons]
+      operationId: listComparisons
+      summary: List the tenant's comparisons, newest first
+      parameters:
+        - $ref: '#/components/parameters/limit'
+        - $ref: '#/components/parameters/offset'
+      responses:
+        '200':
+          description: One page of comparisons.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ComparisonList'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '4XX':
+          $ref: '#/components/responses/ClientError'
+  /v1/comparisons/{comparisonId}:
+    parameters:
+      - $ref: '#/components/parameters/comparisonId'
+    get:
+      tags: [comparisons]
+      operationId: getComparison
+      summary: One comparison
+      responses:
+        '200':
+          description: The comparison as it was computed.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Comparison'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '4XX':
+          $ref: '#/components/responses/ClientError'
+    delete:
+      tags: [comparisons]
+      operationId: deleteComparison
+      summary: Delete a comparison (the jobs stay)
+      responses:
+        '204':
+          description: Deleted.
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '4XX':
+          $ref: '#/components/responses/ClientError'
+  /v1/comparisons/{comparisonId}/report.html:
+    parameters:
+      - $ref: '#/components/parameters/comparisonId'
+    get:
+      tags: [comparisons]
+      operationId: getComparisonPage
+      summary: The comparison as a self-contained HTML page with plots
+      responses:
+        '200':
+          description: HTML with inline CSS and SVG plots; no script, no external resource.
+          content:
+            text/html:
+              schema:
+                type: string
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /processes:
     get:
       tags: [processes]
@@ -552,6 +676,84 @@ paths:
           $ref: '#/components/responses/NotFound'
         '409':
           $ref: '#/components/responses/Conflict'
+
+        '4XX':
+          $ref: '#/components/responses/ClientError'
+  /jobs/{jobId}/results/{file}:
+    parameters:
+      - $ref: '#/components/parameters/jobId'
+      - name: file
+        in: path
+        required: true
+        x-multi-segment: true
+        description: |
+          `tileset.json` and its tiles `<level>/<x>_<y>.glb` (the artifacts under `tiles/`, so
+          the tileset's relative tile URIs resolve here too), or any other artifact by name:
+          `model.glb`, `cmd.glb`, `report.html`, `sfm/images.txt`, ...
+        schema:
+          type: string
+    get:
+      tags: [jobs]
+      operationId: getJobResultFile
+      summary: A stable result URL for portals (3D Tiles, glb; Range, ETag, CORS)
+      description: |
+        What a CesiumJS or three.js page loads straight from the server, e.g.
+        `/jobs/{jobId}/results/tileset.json`. Same bytes, headers and token rules as
+        `/jobs/{jobId}/artifacts/{name}` (`Authorization: Bearer`, or `?access_token=` for
+        clients that cannot send headers); a missing file answers 404 with CORS headers.
+      parameters:
+        - name: Range
+          in: header
+          required: false
+          description: '`bytes=START-END`, one range.'
+          schema:
+            type: string
+        - name: access_token
+          in: query
+          required: false
+          description: The bearer token, for clients that cannot send headers.
+          schema:
+            type: string
+      responses:
+        '200':
+          description: The file; media type by extension.
+          headers:
+            ETag:
+              $ref: '#/components/headers/ETag'
+            Access-Control-Allow-Origin:
+              $ref: '#/components/headers/AccessControlAllowOrigin'
+          content:
+            application/json:
+              schema:
+                description: tileset.json (3D Tiles 1.1) and other JSON artifacts.
+            model/gltf-binary:
+              schema:
+                type: string
+                format: binary
+            application/octet-stream:
+              schema:
+                type: string
+                format: binary
+        '206':
+          description: The requested range.
+          headers:
+            Content-Range:
+              description: '`bytes START-END/TOTAL`.'
+              schema:
+                type: string
+          content:
+            application/octet-stream:
+              schema:
+                type: string
+                format: binary
+        '304':
+          description: Not modified (If-None-Match matched the ETag).
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '416':
+          $ref: '#/components/responses/RangeNotSatisfiable'
 
         '4XX':
           $ref: '#/components/responses/ClientError'
@@ -739,6 +941,108 @@ paths:
 
         '4XX':
           $ref: '#/components/responses/ClientError'
+  /:
+    get:
+      tags: [operations]
+      operationId: getLandingPage
+      summary: OGC API landing page (JSON), or the web console (HTML)
+      description: |
+        Content negotiation: `?f=json|html`, else an `Accept` naming `text/html` before
+        `application/json` (a browser) gets the web console; everything else the landing page.
+      security: []
+      parameters:
+        - name: f
+          in: query
+          required: false
+          schema:
+            type: string
+            enum: [json, html]
+      responses:
+        '200':
+          description: The landing page with its links (self, service-desc, conformance, processes, job-list).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/LandingPage'
+            text/html:
+              schema:
+                type: string
+        '503':
+          description: HTML asked for, but the console is not built on this server.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '4XX':
+          $ref: '#/components/responses/ClientError'
+  /conformance:
+    get:
+      tags: [operations]
+      operationId: getConformance
+      summary: OGC API conformance classes (Processes core, JSON, OGC Process Description, job list, dismiss)
+      security: []
+      responses:
+        '200':
+          description: The classes implemented.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Conformance'
+        '4XX':
+          $ref: '#/components/responses/ClientError'
+  /api:
+    get:
+      tags: [operations]
+      operationId: getApiDefinition
+      summary: This OpenAPI document (the landing page's service-desc)
+      security: []
+      responses:
+        '200':
+          description: api/openapi.yaml.
+          content:
+            application/vnd.oai.openapi;version=3.1:
+              schema:
+                type: string
+        '503':
+          description: The console bundle (which carries the document) is not built.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '4XX':
+          $ref: '#/components/responses/ClientError'
+  /console/{file}:
+    parameters:
+      - name: file
+        in: path
+        required: true
+        x-multi-segment: true
+        description: A file of the bundled web console (`app.js`, `style.css`, `draco/...`).
+        schema:
+          type: string
+    get:
+      tags: [operations]
+      operationId: getConsoleFile
+      summary: The web console's static files (bundled from server/web at build time)
+      security: []
+      responses:
+        '200':
+          description: The file; media type by extension.
+          content:
+            text/javascript:
+              schema:
+                type: string
+            text/css:
+              schema:
+                type: string
+            application/wasm:
+              schema:
+                type: string
+                format: binary
+        '304':
+          description: Not modified (If-None-Match matched the ETag).
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /health:
     options:
       tags: [operations]
@@ -783,7 +1087,8 @@ paths:
       summary: Prometheus metrics
       description: |
         `citymesh_http_requests_total{method,code}`, `citymesh_http_request_seconds` (histogram),
-        `citymesh_queue_depth`, `citymesh_leases_active`, `citymesh_jobs{status}`.
+        `citymesh_queue_depth`, `citymesh_leases_active`, `citymesh_tasks_outstanding` (their sum,
+        the worker autoscaler's metric), `citymesh_jobs{status}`.
       security: []
       responses:
         '200':
@@ -1051,6 +1356,13 @@ components:
       description: Job id.
       schema:
         type: string
+    comparisonId:
+      name: comparisonId
+      in: path
+      required: true
+      description: Comparison id.
+      schema:
+        type: string
     taskId:
       name: taskId
       in: path
@@ -1194,6 +1506,12 @@ components:
         application/problem+json:
           schema:
             $ref: '#/components/schemas/Problem'
+    NotComparable:
+      description: The jobs' reports cannot be compared (another block, no reference cloud); `field` names the job (`/jobs/N`).
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
     Unprocessable:
       description: Content fails verification (sha256 mismatch, size mismatch).
       content:
@@ -1212,6 +1530,64 @@ components:
       $ref: './schemas/problem.schema.json'
     Report:
       $ref: './schemas/report.schema.json'
+    Comparison:
+      $ref: './schemas/comparison.schema.json'
+    ComparisonRequest:
+      type: object
+      required: [jobs]
+      additionalProperties: false
+      properties:
+        jobs:
+          type: array
+          minItems: 2
+          maxItems: 12
+          uniqueItems: true
+          items:
+            type: string
+            minLength: 1
+          description: Job ids in the order of the table's columns (fewest platforms first reads best).
+    ComparisonList:
+      type: object
+      required: [items, total, limit, offset, links]
+      properties:
+        items:
+          type: array
+          items:
+            type: object
+            required: [id, links]
+            properties:
+              id:
+                type: string
+              created:
+                type: string
+              block:
+                type: string
+              jobs:
+                type: array
+                items:
+                  type: string
+              labels:
+                type: array
+                items:
+                  type: string
+              links:
+                type: array
+                items:
+                  $ref: '#/components/schemas/Link'
+        total:
+          type: integer
+          minimum: 0
+        limit:
+          type: integer
+          minimum: 1
+          maximum: 500
+        offset:
+          type: integer
+          minimum: 0
+        links:
+          type: array
+          items:
+            $ref: '#/components/schemas/Link'
 
     Link:
       type: object
@@ -1436,6 +1812,36 @@ components:
               items:
                 type: object
 
+    LandingPage:
+      type: object
+      required: [links]
+      properties:
+        title:
+          type: string
+        description:
+          type: string
+        links:
+          type: array
+          items:
+            type: object
+            required: [href, rel]
+            properties:
+              href:
+                type: string
+              rel:
+                type: string
+              type:
+                type: string
+              title:
+                type: string
+    Conformance:
+      type: object
+      required: [conformsTo]
+      properties:
+        conformsTo:
+          type: array
+          items:
+            type: string
     Health:
       type: object
       required: [status]

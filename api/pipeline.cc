@@ -19,13 +19,27 @@ const std::vector<StageSpec>& PipelineStages() {
        .reusable_per_dataset = true},
       {.name = "match", .depends_on = {"features"}, .cost_weight = 5, .testing_only = false},
       {.name = "sfm", .depends_on = {"features", "match"}, .cost_weight = 6, .testing_only = false},
-      // Fans out into one task per group of reference views (server: TaskCount).
-      {.name = "dense", .depends_on = {"sfm"}, .cost_weight = 12, .testing_only = false},
+      // Pre-processing (issue [F], paper 2.2), after sfm: selection needs the sparse aerial
+      // cloud, the colour tables the tie points both platforms see, moving-object detection
+      // the poses. features reads only the manifest's platform masks, so it stays reusable per
+      // dataset with its own options member as the reuse key.
+      {.name = "select", .depends_on = {"sfm"}, .cost_weight = 1, .testing_only = false},
+      {.name = "equalize", .depends_on = {"sfm"}, .cost_weight = 1, .testing_only = false},
+      {.name = "mask", .depends_on = {"sfm"}, .cost_weight = 1, .testing_only = false},
+      // Fans out into one task per group of reference views (server: TaskCount); reads the
+      // kept images, colour tables and masks of the pre-processing stages.
+      {.name = "dense",
+       .depends_on = {"sfm", "select", "equalize", "mask"},
+       .cost_weight = 12,
+       .testing_only = false},
       {.name = "fuse", .depends_on = {"dense"}, .cost_weight = 3, .testing_only = false},
       {.name = "mesh", .depends_on = {"fuse"}, .cost_weight = 4, .testing_only = false},
       // Per-face views, Potts smoothing, seam levelling, atlases (issue [E] item 1); export
       // writes its textured OBJs into the glb, tiles and model.obj.
-      {.name = "texture", .depends_on = {"sfm", "mesh"}, .cost_weight = 2, .testing_only = false},
+      {.name = "texture",
+       .depends_on = {"sfm", "mesh", "select", "equalize", "mask"},
+       .cost_weight = 2,
+       .testing_only = false},
       {.name = "export",
        .depends_on = {"sfm", "fuse", "mesh", "texture"},
        .cost_weight = 1,

@@ -24,10 +24,12 @@ TEST(PipelineTest, FindStage) {
 }
 
 TEST(PipelineTest, NamesAreFromTheDesign) {
-  // DESIGN.md §3, plus the testing-only stage.
+  // DESIGN.md §3's names, plus the testing-only stage, in DAG order: the pre-processing
+  // stages run after sfm (issue [F]: selection needs the sparse aerial cloud, moving objects
+  // and colour tie points need the poses), although the design's table lists them first.
   const std::vector<std::string_view> allowed = {
-      "validate", "select", "equalize", "mask",    "features", "match",    "sfm",
-      "dense",    "fuse",   "mesh",     "texture", "export",   "evaluate", "testing_sleep"};
+      "validate", "features", "match", "sfm",     "select", "equalize",  "mask",
+      "dense",    "fuse",     "mesh",  "texture", "export", "evaluate", "testing_sleep"};
   std::size_t last = 0;
   for (const StageSpec& s : PipelineStages()) {
     auto it = std::find(allowed.begin(), allowed.end(), s.name);
@@ -37,6 +39,30 @@ TEST(PipelineTest, NamesAreFromTheDesign) {
       EXPECT_GE(index, last) << s.name << " out of DESIGN.md order";
       last = index;
     }
+  }
+}
+
+// Dense and texture read the pre-processing artifacts (kept images, colour tables, masks);
+// features must not, because it is reused per dataset keyed by its own options member only
+// (server/app/scheduler.cc ReuseStage): depending on select/equalize/mask options would make a
+// reused features result stale.
+TEST(PipelineTest, PreprocessingFeedsDenseAndTextureButNotFeatures) {
+  for (std::string_view consumer : {"dense", "texture"}) {
+    const StageSpec* s = FindStage(consumer);
+    ASSERT_NE(s, nullptr);
+    for (std::string_view pre : {"select", "equalize", "mask"}) {
+      EXPECT_NE(std::find(s->depends_on.begin(), s->depends_on.end(), pre), s->depends_on.end())
+          << consumer << " does not depend on " << pre;
+    }
+  }
+  const StageSpec* features = FindStage("features");
+  ASSERT_NE(features, nullptr);
+  EXPECT_TRUE(features->reusable_per_dataset);
+  EXPECT_EQ(features->depends_on, std::vector<std::string_view>{"validate"});
+  for (std::string_view pre : {"select", "equalize", "mask"}) {
+    const StageSpec* s = FindStage(pre);
+    ASSERT_NE(s, nullptr);
+    EXPECT_EQ(s->depends_on, std::vector<std::string_view>{"sfm"}) << pre;
   }
 }
 

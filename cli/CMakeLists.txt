@@ -6,7 +6,7 @@ add_citymesh_test(cli upload_plan SOURCES upload_plan_test.cc DEPS citymesh_cli_
 
 if(TARGET citymesh_api)
   add_citymesh_library(citymesh_cli
-    SOURCES commands.cc process.cc progress_bar.cc evaluate_command.cc
+    SOURCES commands.cc process.cc progress_bar.cc evaluate_command.cc compare_command.cc
     DEPS citymesh_cli_plan citymesh_api citymesh_evaluate_report CLI11::CLI11 absl::status absl::statusor absl::strings
          absl::str_format nlohmann_json::nlohmann_json Threads::Threads)
   add_citymesh_executable(citymesh SOURCES main.cc DEPS citymesh_cli)

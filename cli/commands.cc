@@ -23,6 +23,7 @@
 #include "api/problem.h"
 #include "api/schemas.h"
 #include "api/sha256.h"
+#include "cli/compare_command.h"
 #include "cli/evaluate_command.h"
 #include "cli/process.h"
 #include "cli/progress_bar.h"
@@ -721,6 +722,17 @@ int CitymeshMain(int argc, char** argv) {
   evaluate_cmd->add_option("--block", evaluate_block,
                            "block folder (default: the parent of --truth)");
 
+  CompareOptions compare;
+  std::vector<std::string> compare_results;
+  std::string compare_out;
+  CLI::App* compare_cmd = app.add_subcommand(
+      "compare",
+      "compare jobs run with different --platforms: mean cloud-to-mesh distance per region");
+  compare_cmd->add_option("JOB", compare.jobs, "job ids on the server, in column order");
+  compare_cmd->add_option("--results", compare_results,
+                          "result folders (citymesh run/fetch) instead of job ids");
+  compare_cmd->add_option("--out", compare_out, "write comparison.json and comparison.html here");
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -754,6 +766,11 @@ int CitymeshMain(int argc, char** argv) {
     evaluate.truth_dir = truth_dir;
     evaluate.block_dir = evaluate_block;
     return EvaluateResult(evaluate);
+  }
+  if (compare_cmd->parsed()) {
+    compare.result_dirs.assign(compare_results.begin(), compare_results.end());
+    compare.out_dir = compare_out;
+    return CompareCommand(connection, compare);
   }
   if (run_cmd->parsed()) {
     run.extra_options = extra_options;

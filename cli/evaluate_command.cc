@@ -51,6 +51,20 @@ int EvaluateResult(const EvaluateCommandOptions& options) {
     return Usage((block_dir / "block.json").string() + ": " +
                  std::string(block.status().message()));
   }
+  // A result of a job run with the option "platforms" is re-scored with the same platforms:
+  // its report.json names them (api::BlockPlatforms of the job's block).
+  if (absl::StatusOr<nlohmann::json> previous =
+          core::ReadJsonFile(options.result_dir / "report.json");
+      previous.ok() && previous->contains("platforms")) {
+    nlohmann::json job_options = {{"platforms", (*previous)["platforms"]}};
+    absl::StatusOr<std::vector<api::Platform>> platforms = api::PlatformsOption(job_options);
+    if (!platforms.ok()) {
+      return Usage((options.result_dir / "report.json").string() + ": " +
+                   std::string(platforms.status().message()));
+    }
+    block = api::RestrictToPlatforms(*std::move(block), *platforms);
+    if (!block.ok()) return Usage(std::string(block.status().message()));
+  }
   evaluate::EvaluateInputs inputs;
   inputs.block = &*block;
   inputs.dataset_dir = block_dir;

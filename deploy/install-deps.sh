@@ -24,6 +24,12 @@ packages=(
   # the accuracy report's tests: CloudCompare's cloud-to-mesh distance as the reference, and
   # report.html rendered in headless Chromium (npm playwright-core drives it)
   cloudcompare chromium
+  # the cluster tests (tests/cluster): a one-node Slurm cluster on localhost, network namespaces
+  slurm-wlm munge iproute2
+  # the TLS front (deploy/nginx, tests/integration/test_tls.py)
+  nginx-light openssl
+  # fuzzing (tests/fuzz, make bench): clang with libFuzzer and the sanitizer runtimes
+  clang-14 libclang-rt-14-dev
 )
 
 missing=()
@@ -39,6 +45,14 @@ if [ ${#missing[@]} -gt 0 ]; then
   fi
   export DEBIAN_FRONTEND=noninteractive
   apt-get update -qq
+  # No daemon of these packages (nginx, munge, slurm) is started by the install: the tests start
+  # their own on loopback ports in temporary folders. policy-rc.d is Debian's switch for that.
+  policy=/usr/sbin/policy-rc.d
+  if [ ! -e "$policy" ]; then
+    printf '#!/bin/sh\nexit 101\n' >"$policy"
+    chmod +x "$policy"
+    trap 'rm -f "$policy"' EXIT
+  fi
   apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
 else
   echo "install-deps: all ${#packages[@]} Debian packages present"
@@ -58,5 +72,16 @@ if [ -f "$top/tools/package.json" ]; then
     (cd "$top/tools" && npm ci --no-audit --no-fund --loglevel=error && touch node_modules)
   else
     echo "install-deps: npm tools present"
+  fi
+fi
+
+# The web console's npm packages (esbuild, three, and cesium + axe-core for its browser tests),
+# pinned by server/web/package-lock.json; the build bundles them offline (server/web/build.mjs).
+if [ -f "$top/server/web/package.json" ]; then
+  if [ ! -d "$top/server/web/node_modules" ] || [ "$top/server/web/package-lock.json" -nt "$top/server/web/node_modules" ]; then
+    echo "install-deps: installing the web console's npm packages (server/web/package-lock.json)"
+    (cd "$top/server/web" && npm ci --no-audit --no-fund --loglevel=error && touch node_modules)
+  else
+    echo "install-deps: web console npm packages present"
   fi
 fi

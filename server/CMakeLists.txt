@@ -30,3 +30,29 @@ if(TARGET citymesh-server)
                     nlohmann_json::nlohmann_json TIMEOUT 60)
   add_dependencies(server_binary_test citymesh-server)
 endif()
+
+# The web console (server/web/, issue 9): bundled by esbuild from the npm packages pinned in
+# server/web/package-lock.json (deploy/install-deps.sh runs `npm ci` there) into
+# ${CMAKE_BINARY_DIR}/web, where citymesh-server finds it (bin/../web; server/app/web.h).
+find_program(CITYMESH_NODE node)
+if(CITYMESH_NODE AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/web/node_modules/esbuild/package.json)
+  file(GLOB citymesh_web_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/web/src/*)
+  add_custom_command(
+    OUTPUT ${CMAKE_BINARY_DIR}/web/index.html ${CMAKE_BINARY_DIR}/web/app.js
+    COMMAND ${CITYMESH_NODE} ${CMAKE_CURRENT_SOURCE_DIR}/web/build.mjs --out ${CMAKE_BINARY_DIR}/web
+    DEPENDS ${citymesh_web_sources} ${CMAKE_CURRENT_SOURCE_DIR}/web/build.mjs
+            ${CMAKE_CURRENT_SOURCE_DIR}/web/package-lock.json ${PROJECT_SOURCE_DIR}/api/openapi.yaml
+    WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR}/web
+    COMMENT "Bundling the web console (server/web) into ${CMAKE_BINARY_DIR}/web"
+    VERBATIM)
+  add_custom_target(citymesh_web ALL DEPENDS ${CMAKE_BINARY_DIR}/web/index.html)
+  # The console's pure functions (camera centres from images.txt, folder paths): node --test.
+  add_test(NAME web/units COMMAND ${CITYMESH_NODE} --test ${CMAKE_CURRENT_SOURCE_DIR}/web/src/units.test.mjs)
+  set_tests_properties(web/units PROPERTIES TIMEOUT 60 LABELS web)
+  if(TARGET citymesh-server)
+    add_dependencies(citymesh-server citymesh_web)
+  endif()
+else()
+  message(STATUS "web console not bundled: needs node and server/web/node_modules "
+                 "(deploy/install-deps.sh); citymesh-server answers / with the JSON landing page")
+endif()

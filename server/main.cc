@@ -1,7 +1,7 @@
 // citymesh-server: the HTTP job server (DESIGN.md §5).
 //
 //   citymesh-server [serve] --data DIR --listen ADDR:PORT [--local-workers N] [--config F]
-//                   [--enable-test-stages]
+//                   [--enable-test-stages] [--dispatch slurm [--dispatch-max-workers N] ...]
 //   citymesh-server token create --data DIR --tenant T [--worker] [--label L]
 //   citymesh-server fsck --data DIR [--repair] [--deep]
 //   citymesh-server backup --data DIR --out BACKUP_DIR
@@ -24,6 +24,7 @@
 
 #include "nlohmann/json.hpp"
 #include "server/app/auth.h"
+#include "server/app/dispatch.h"
 #include "server/app/maintenance.h"
 #include "server/app/router.h"
 #include "server/http/listener.h"
@@ -90,8 +91,29 @@ pid_t SpawnWorker(const fs::path& binary, const std::vector<std::string>& args,
   _exit(127);
 }
 
+// --dispatch: workers placed by a cluster engine (server/app/dispatch.h).
+struct DispatchFlags {
+  std::string engine = "none";  // none | slurm
+  int max_workers = 4;
+  int worker_slots = 1;
+  double idle_seconds = 120;
+  double poll_seconds = 5;
+  std::string server_url;     // "" = the listening URL (0.0.0.0 → this host's name)
+  std::string worker_binary;  // "" = citymesh-worker beside this binary
+  std::string log_dir;        // "" = DATA/slurm
+  std::string slurm_bin_dir;
+  std::vector<std::string> sbatch_args, worker_args;
+};
+
+std::string ThisHostName() {
+  char name[256] = {};
+  if (gethostname(name, sizeof(name) - 1) != 0) return "localhost";
+  return name;
+}
+
 int Serve(const std::string& data_dir, const std::string& listen, int local_workers,
-          const std::string& config_path, bool enable_test_stages) {
+          const std::string& config_path, bool enable_test_stages,
+          const DispatchFlags& dispatch = {}) {
   ServerConfig config;
   config.enable_test_stages = enable_test_stages;
   if (!config_path.empty()) {
@@ -214,6 +236,80 @@ int Serve(const std::string& data_dir, const std::string& listen, int local_work
   };
   for (auto& w : workers) start_worker(w);
 
+  // Workers submitted to Slurm when the queue grows (--dispatch slurm).
+  std::unique_ptr<SlurmDispatcher> dispatcher;
+  std::thread dispatch_thread;
+  if (dispatch.engine == "slurm") {
+    SlurmDispatchOptions o;
+    o.policy.max_workers = dispatch.max_workers;
+    o.policy.worker_slots = dispatch.worker_slots;
+    o.policy.idle_seconds = dispatch.idle_seconds;
+    o.server_url = dispatch.server_url;
+    if (o.server_url.empty()) {
+      o.server_url = address == "0.0.0.0" || address == "::"
+                         ? Cat("http://", ThisHostName(), ":", *bound)
+                         : url;
+    }
+    o.worker_binary =
+        dispatch.worker_binary.empty() ? worker_binary.string() : dispatch.worker_binary;
+    if (enable_test_stages) o.worker_args.push_back("--enable-test-stages");
+    o.worker_args.insert(o.worker_args.end(), dispatch.worker_args.begin(),
+                         dispatch.worker_args.end());
+    std::error_code abs_ec;
+    fs::path data_abs = fs::absolute(data_dir, abs_ec);
+    // Named after the data directory: a restarted server finds the workers it submitted.
+    o.job_name =
+        Cat("citymesh-worker-", Sha256Hex(data_abs.lexically_normal().string()).substr(0, 8));
+    o.log_dir = dispatch.log_dir.empty() ? (data_abs / "slurm").string() : dispatch.log_dir;
+    o.sbatch_args = dispatch.sbatch_args;
+    o.slurm_bin_dir = dispatch.slurm_bin_dir;
+    fs::create_directories(o.log_dir, abs_ec);
+    auto logger = [](const std::string& level, const std::string& msg, nlohmann::json fields) {
+      Log(level == "error"  ? spdlog::level::err
+          : level == "warn" ? spdlog::level::warn
+                            : spdlog::level::info,
+          msg, fields);
+    };
+    absl::StatusOr<std::unique_ptr<SlurmDispatcher>> created = absl::UnknownError("");
+    auto token = CreateToken((*app)->store(), "slurm", TokenKind::kWorker, "slurm workers");
+    if (token.ok()) {
+      o.worker_token = *token;
+      created = SlurmDispatcher::Create(std::move(o), logger);
+    } else {
+      created = token.status();
+    }
+    if (!created.ok()) {
+      Log(spdlog::level::err, "cannot start the slurm dispatch",
+          {{"error", std::string(created.status().message())}});
+      for (auto& w : workers) {
+        if (w.pid > 0) kill(w.pid, SIGTERM);
+      }
+      stopping = true;
+      reaper.join();
+      server.Stop();
+      fs::remove(server_json, abs_ec);
+      return 2;
+    }
+    dispatcher = std::move(*created);
+    dispatch_thread = std::thread([&] {
+      auto poll = std::chrono::duration<double>(std::max(0.2, dispatch.poll_seconds));
+      while (!stopping) {
+        auto gauges = (*app)->scheduler().ReadGauges();
+        absl::Status polled =
+            gauges.ok() ? dispatcher->Poll(gauges->queue_depth, gauges->leases_active)
+                        : gauges.status();
+        if (!polled.ok()) {
+          Log(spdlog::level::warn, "slurm dispatch poll failed",
+              {{"error", std::string(polled.message())}});
+        }
+        auto until = std::chrono::steady_clock::now() + poll;
+        while (!stopping && std::chrono::steady_clock::now() < until) {
+          std::this_thread::sleep_for(std::chrono::milliseconds(100));
+        }
+      }
+    });
+  }
+
   int exit_code = 0;
   for (;;) {
     timespec timeout{0, 250'000'000};
@@ -248,6 +344,14 @@ int Serve(const std::string& data_dir, const std::string& listen, int local_work
   }
 
   // Graceful: workers first (they may be uploading), then the listener, then the store.
+  if (dispatcher) {
+    stopping = true;
+    dispatch_thread.join();
+    if (absl::Status cancelled = dispatcher->CancelAll("server shutting down"); !cancelled.ok()) {
+      Log(spdlog::level::warn, "cannot cancel the slurm workers",
+          {{"error", std::string(cancelled.message())}});
+    }
+  }
   for (auto& w : workers) {
     if (w.pid > 0) kill(w.pid, SIGTERM);
   }
@@ -433,6 +537,44 @@ int main(int argc, char** argv) {
                  "JSON file: lease_seconds, max_attempts, backoff_cap_seconds, io_threads, limits");
   cli.add_flag("--enable-test-stages", enable_test_stages,
                "allow the testing_sleep stage (scheduler tests only)");
+  DispatchFlags dispatch;
+  cli.add_option("--dispatch", dispatch.engine,
+                 "start workers through a cluster engine when tasks wait: none or slurm "
+                 "(sbatch/squeue/scancel on PATH)")
+      ->check(CLI::IsMember({"none", "slurm"}))
+      ->capture_default_str();
+  cli.add_option("--dispatch-max-workers", dispatch.max_workers,
+                 "workers pending + running in the cluster at most")
+      ->check(CLI::Range(1, 10000))
+      ->capture_default_str();
+  cli.add_option("--dispatch-worker-slots", dispatch.worker_slots,
+                 "--slots of each dispatched worker (and its --cpus-per-task)")
+      ->check(CLI::Range(1, 256))
+      ->capture_default_str();
+  cli.add_option("--dispatch-idle-seconds", dispatch.idle_seconds,
+                 "cancel the dispatched workers after this long with nothing queued or leased")
+      ->check(CLI::Range(0.0, 1e7))
+      ->capture_default_str();
+  cli.add_option("--dispatch-poll-seconds", dispatch.poll_seconds,
+                 "how often the queue and squeue are compared")
+      ->check(CLI::Range(0.2, 3600.0))
+      ->capture_default_str();
+  cli.add_option("--dispatch-server-url", dispatch.server_url,
+                 "URL the dispatched workers reach this server at (default: the listening "
+                 "URL; 0.0.0.0 becomes this host's name)");
+  cli.add_option("--dispatch-worker-binary", dispatch.worker_binary,
+                 "citymesh-worker path on the compute nodes (default: beside this binary)");
+  cli.add_option("--dispatch-log-dir", dispatch.log_dir,
+                 "sbatch --output directory, reachable from the nodes (default: DATA/slurm)");
+  cli.add_option("--slurm-bin-dir", dispatch.slurm_bin_dir,
+                 "directory holding sbatch, squeue and scancel (default: PATH)");
+  cli.add_option("--sbatch-arg", dispatch.sbatch_args,
+                 "extra sbatch flag, repeatable, e.g. --sbatch-arg=--partition=cpu")
+      ->allow_extra_args(false);
+  cli.add_option("--dispatch-worker-arg", dispatch.worker_args,
+                 "extra citymesh-worker flag, repeatable, e.g. "
+                 "--dispatch-worker-arg=--memory-limit=8000000000")
+      ->allow_extra_args(false);
   std::reverse(args.begin(), args.end());
   try {
     cli.parse(args);
@@ -442,5 +584,5 @@ int main(int argc, char** argv) {
   SetUpLogging();
   std::error_code ec;
   std::filesystem::create_directories(data, ec);
-  return Serve(data, listen, local_workers, config, enable_test_stages);
+  return Serve(data, listen, local_workers, config, enable_test_stages, dispatch);
 }

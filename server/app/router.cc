@@ -7,11 +7,14 @@
 #include <vector>
 
 #include "absl/strings/numbers.h"
+#include "api/comparison.h"
 #include "api/http_client.h"
 #include "api/pipeline.h"
 #include "api/schemas.h"
 #include "server/app/common.h"
+#include "server/app/comparisons.h"
 #include "server/app/maintenance.h"
+#include "server/app/web.h"
 #include "server/store/strings.h"
 
 namespace citymesh::server {
@@ -238,6 +241,12 @@ std::string Metrics::Render(const Scheduler::Gauges& gauges) const {
       "# HELP citymesh_leases_active Tasks leased to a worker now.\n# TYPE citymesh_leases_active "
       "gauge\n";
   out += Cat("citymesh_leases_active ", gauges.leases_active, "\n");
+  // The worker autoscaler's metric (deploy/k8s/hpa.yaml): work not yet done, queued or leased,
+  // so busy workers are not scaled away when the queue drains.
+  out +=
+      "# HELP citymesh_tasks_outstanding Tasks queued or leased (queue depth + active leases)."
+      "\n# TYPE citymesh_tasks_outstanding gauge\n";
+  out += Cat("citymesh_tasks_outstanding ", gauges.queue_depth + gauges.leases_active, "\n");
   out += "# HELP citymesh_jobs Jobs by status.\n# TYPE citymesh_jobs gauge\n";
   for (const auto& [status, count] : gauges.jobs_by_status) {
     out += Cat("citymesh_jobs{status=\"", status, "\"} ", count, "\n");
@@ -262,6 +271,7 @@ absl::StatusOr<std::unique_ptr<App>> App::Open(const fs::path& data_dir, ServerC
     return normal.status();
   }
   app->auth_ = std::make_unique<Authenticator>(*app->store_);
+  app->web_dir_ = FindWebDir(app->config_.web_dir);
   scheduler_options.lease_seconds = app->config_.lease_seconds;
   scheduler_options.max_attempts = app->config_.max_attempts;
   scheduler_options.backoff_cap_seconds = app->config_.backoff_cap_seconds;
@@ -273,6 +283,7 @@ absl::StatusOr<std::unique_ptr<App>> App::Open(const fs::path& data_dir, ServerC
   limits.max_archive_bytes = app->config_.max_archive_bytes;
   limits.tenant_max_bytes = app->config_.tenant_max_bytes;
   app->datasets_ = std::make_unique<Datasets>(*app->store_, app->layout_, limits);
+  app->comparisons_ = std::make_unique<Comparisons>(*app->store_, *app->scheduler_);
   if (absl::Status reconciled = app->datasets_->Reconcile(); !reconciled.ok()) return reconciled;
   if (absl::Status reaped = app->scheduler_->ReapExpiredLeases(); !reaped.ok()) return reaped;
   if (auto staged = RemoveUnrecordedStaging(*app->store_, app->layout_); !staged.ok()) {
@@ -555,6 +566,8 @@ absl::StatusOr<Response> App::Route(Request& request) {
     if (!gauges.ok()) return gauges.status();
     return TextResponse(200, "text/plain; version=0.0.4", metrics_.Render(*gauges));
   }
+  // The console, the OGC landing page, /conformance and /api need no token (server/app/web.h).
+  if (auto web = ServeWeb(request, path, query, web_dir_)) return std::move(*web);
 
   // ---- worker endpoints ----
   if (n >= 2 && parts[0] == "v1" && parts[1] == "worker") {
@@ -612,14 +625,15 @@ absl::StatusOr<Response> App::Route(Request& request) {
 
   // ---- user endpoints ----
   bool is_datasets = n >= 2 && parts[0] == "v1" && parts[1] == "datasets";
+  bool is_comparisons = n >= 2 && parts[0] == "v1" && parts[1] == "comparisons";
   bool is_processes = n >= 1 && parts[0] == "processes";
   bool is_jobs = n >= 1 && parts[0] == "jobs";
-  if (!is_datasets && !is_processes && !is_jobs) return NoRoute(path);
+  if (!is_datasets && !is_comparisons && !is_processes && !is_jobs) return NoRoute(path);
 
   // Portals that cannot set headers (an <a href>, a viewer loading a tileset) may pass the
   // token as ?access_token= on artifact downloads.
-  if (!request.HasHeader("authorization") && is_jobs && n >= 4 && parts[2] == "artifacts" &&
-      query.count("access_token")) {
+  if (!request.HasHeader("authorization") && is_jobs && n >= 4 &&
+      (parts[2] == "artifacts" || parts[2] == "results") && query.count("access_token")) {
     request.headers["authorization"] = "Bearer " + query["access_token"];
   }
   auto principal = RequireUser(request);
@@ -690,6 +704,49 @@ absl::StatusOr<Response> App::Route(Request& request) {
       if (offset->size) response.Header("Upload-Length", Cat(*offset->size));
       response.Header("Cache-Control", "no-store");
       return response;
+    }
+    return NoRoute(path);
+  }
+
+  if (is_comparisons) {
+    if (n == 2) {
+      if (m == "POST") {
+        auto created = comparisons_->Create(tenant, request.body);
+        if (!created.ok()) return created.status();
+        Response response = JsonResponse(201, *created);
+        response.Header("Location", "/v1/comparisons/" + (*created)["id"].get<std::string>());
+        return response;
+      }
+      if (m == "GET") {
+        auto paging = ParsePaging(query);
+        if (!paging.ok()) return paging.status();
+        int64_t total = 0;
+        auto items = comparisons_->List(tenant, paging->limit, paging->offset, &total);
+        if (!items.ok()) return items.status();
+        return JsonResponse(200, PagedList(*items, total, *paging, "/v1/comparisons"));
+      }
+      return MethodNotAllowed(m, path);
+    }
+    const std::string& id = parts[2];
+    if (n == 3) {
+      if (m == "GET") {
+        auto comparison = comparisons_->Get(tenant, id);
+        if (!comparison.ok()) return comparison.status();
+        return JsonResponse(200, *comparison);
+      }
+      if (m == "DELETE") {
+        if (absl::Status deleted = comparisons_->Delete(tenant, id); !deleted.ok()) return deleted;
+        Response response;
+        response.status = 204;
+        return response;
+      }
+      return MethodNotAllowed(m, path);
+    }
+    if (n == 4 && parts[3] == "report.html") {
+      if (m != "GET") return MethodNotAllowed(m, path);
+      auto comparison = comparisons_->Get(tenant, id);
+      if (!comparison.ok()) return comparison.status();
+      return TextResponse(200, "text/html; charset=utf-8", api::ComparisonHtml(*comparison));
     }
     return NoRoute(path);
   }
@@ -812,6 +869,22 @@ absl::StatusOr<Response> App::Route(Request& request) {
     std::string text;
     for (const auto& line : *lines) text += line.text + "\n";
     return TextResponse(200, "text/plain; charset=utf-8", std::move(text));
+  }
+  // The stable result URL of a portal: /jobs/{id}/results/tileset.json (+ its tiles), model.glb,
+  // cmd.glb, report.html, ... (server/app/web.h ResultArtifactCandidates).
+  if (n >= 4 && action == "results") {
+    if (m != "GET" && m != "HEAD") return MethodNotAllowed(m, path);
+    auto rest = DecodedRest(path, 2, "result file");
+    if (!rest.ok()) return rest.status();
+    for (const std::string& name : ResultArtifactCandidates(*rest)) {
+      auto blob = scheduler_->Artifact(tenant, job, name);
+      if (blob.ok()) return ServeBlob(request, *blob, ArtifactMediaType(name), true);
+      if (HttpStatusOf(blob.status()) != 404) return blob.status();
+    }
+    Response response = ProblemResponse(
+        HttpError(404, "not-found", Cat("job ", job, " has no result file ", *rest), *rest));
+    AddCors(response);  // a portal sees the 404, not a CORS failure
+    return response;
   }
   if (n >= 4 && action == "artifacts") {
     if (m != "GET" && m != "HEAD") return MethodNotAllowed(m, path);

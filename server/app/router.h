@@ -11,6 +11,7 @@
 #include <string>
 
 #include "server/app/auth.h"
+#include "server/app/comparisons.h"
 #include "server/app/datasets.h"
 #include "server/app/scheduler.h"
 #include "server/http/message.h"
@@ -37,6 +38,8 @@ struct ServerConfig {
   int body_timeout_seconds = 60;
   int io_threads = 0;  // 0: one per core (at least 2)
   std::string version = "0.1.0";
+  // The built web console (server/app/web.h FindWebDir); empty: found next to the executable.
+  std::string web_dir;
 };
 
 // Reads a --config JSON file: {"lease_seconds", "max_attempts", "backoff_cap_seconds",
@@ -96,7 +99,9 @@ class App : public HttpApplication {
   std::unique_ptr<Authenticator> auth_;
   std::unique_ptr<Scheduler> scheduler_;
   std::unique_ptr<Datasets> datasets_;
+  std::unique_ptr<Comparisons> comparisons_;
   Metrics metrics_;
+  std::filesystem::path web_dir_;  // the built console; empty when none was found
 };
 
 }  // namespace citymesh::server

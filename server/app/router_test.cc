@@ -166,6 +166,12 @@ TEST(Router, ProcessesHealthMetricsAndPaging) {
   EXPECT_NE(metrics.body.find("citymesh_jobs{status=\"accepted\"} 2"), std::string::npos);
   EXPECT_NE(metrics.body.find("citymesh_http_request_seconds_bucket{le=\"+Inf\"}"),
             std::string::npos);
+  // One of the two tasks leased: the autoscaler's metric (deploy/k8s/hpa.yaml) counts both.
+  ASSERT_FALSE(h.Lease().is_null());
+  auto leased = h.Call("GET", "/metrics").body;
+  EXPECT_NE(leased.find("citymesh_queue_depth 1\n"), std::string::npos) << leased;
+  EXPECT_NE(leased.find("citymesh_leases_active 1\n"), std::string::npos) << leased;
+  EXPECT_NE(leased.find("citymesh_tasks_outstanding 2\n"), std::string::npos) << leased;
   auto submit = h.Json("POST", "/processes/reconstruct/execution",
                        {{"dataset", h.ReadyDataset()}, {"options", {{"stages", {"validate"}}}}});
   EXPECT_EQ(submit.status, 201);

@@ -14,3 +14,7 @@ fi
 bash "$here/bench_sfm.sh" "$build"
 bash "$here/bench_dense.sh" "$build"
 bash "$here/bench_texture.sh" "$build"
+bash "$here/bench_preprocess.sh" "$build"
+bash "$here/bench_fuzz.sh" "$build"
+python3 "$here/bench_compare.py" --preset "${CITYMESH_COMPARE_PRESET:-small}"
+python3 "$here/soak.py" --seconds "${CITYMESH_SOAK_SECONDS:-600}"

@@ -11,9 +11,13 @@ import re
 import shutil
 import subprocess
 import tempfile
+import sys
+import time
 import unittest
 
 BIN = os.environ["CITYMESH_BIN_DIR"]
+sys.path.insert(0, os.path.join(os.environ["CITYMESH_SOURCE_DIR"], "tests", "integration"))
+import harness  # noqa: E402  (real server and HTTP client of the cross-process tests)
 BLOCK = os.path.join(os.environ["CITYMESH_E2E_DIR"], "tiny7")
 
 
@@ -27,8 +31,11 @@ class PipelineTinyTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         cls.out = tempfile.mkdtemp(prefix="citymesh-e2e-pipeline-")
+        # The server's data folder is kept, so test_platform_comparison can run a second job
+        # of the same dataset on it.
+        cls.data = tempfile.mkdtemp(prefix="citymesh-e2e-data-")
         run = subprocess.run([os.path.join(BIN, "citymesh"), "run", BLOCK, "--out", cls.out,
-                              "--workers", "2"],
+                              "--workers", "2", "--keep-data", cls.data],
                              capture_output=True, text=True, timeout=1100)
         cls.log = run.stdout + run.stderr
         cls.returncode = run.returncode
@@ -57,6 +64,7 @@ class PipelineTinyTest(unittest.TestCase):
     @classmethod
     def tearDownClass(cls):
         shutil.rmtree(cls.out, ignore_errors=True)
+        shutil.rmtree(cls.data, ignore_errors=True)
 
     def test_job_succeeds_with_the_colmap_model_cloud_and_mesh(self):
         self.assertEqual(self.returncode, 0, self.log[-4000:])
@@ -285,6 +293,83 @@ class PipelineTinyTest(unittest.TestCase):
             self.assertIn("alley", run.stdout)
         finally:
             shutil.rmtree(rescored, ignore_errors=True)
+
+
+    def test_platform_comparison(self):
+        """Issue 8 item 3: a second job of the same dataset with the job option platforms
+        ["aerial"] on the same server (features reused), then POST /v1/comparisons through
+        `citymesh compare`: the table region × platform combination holds each job's own
+        report figures, and the aerial job saw only aerial images."""
+        self.assertEqual(self.returncode, 0, self.log[-4000:])
+        server = harness.Server(data_dir=self.data, local_workers=2)
+        compared = tempfile.mkdtemp(prefix="citymesh-e2e-compare-")
+        try:
+            server.start()
+            token = server.token("local")
+            client = harness.Client(server.url, token)
+            jobs = client.get("/jobs", record=False).json()["jobs"]
+            self.assertEqual(len(jobs), 1, jobs)
+            full = jobs[0]
+            submitted = client.post("/processes/reconstruct/execution",
+                                    {"dataset": full["dataset"],
+                                     "options": {"platforms": ["aerial"]}}, record=False)
+            self.assertEqual(submitted.status, 201, submitted.body)
+            aerial = submitted.json()["jobID"]
+            deadline = time.time() + 900
+            status = {}
+            while time.time() < deadline:
+                status = client.get(f"/jobs/{aerial}", record=False).json()
+                if status["status"] in ("successful", "failed", "dismissed"):
+                    break
+                time.sleep(2)
+            self.assertEqual(status["status"], "successful", json.dumps(status)[:3000] + server.log())
+            stages = {st["name"]: st for st in status["stages"]}
+            self.assertIn("reused", stages["features"].get("message", ""), stages["features"])
+
+            report = client.get(f"/jobs/{aerial}/artifacts/report.json", record=False).json()
+            self.assertEqual(report["platforms"], ["aerial"])
+            self.assertEqual(set(report["sfm"]["images"]), {"aerial"}, report["sfm"]["images"])
+            self.assertEqual(report["sfm"]["images"]["aerial"]["total"], 20)
+
+            env = dict(os.environ, CITYMESH_SERVER=server.url, CITYMESH_TOKEN=token)
+            run = subprocess.run([os.path.join(BIN, "citymesh"), "compare", aerial,
+                                  full["jobID"], "--out", compared],
+                                 capture_output=True, text=True, timeout=120, env=env)
+            self.assertEqual(run.returncode, 0, run.stdout + run.stderr)
+            self.assertIn("aerial + mms + backpack", run.stdout)
+            with open(os.path.join(compared, "comparison.json")) as f:
+                comparison = json.load(f)
+            modules = os.path.join(os.environ["CITYMESH_SOURCE_DIR"], "tools", "node_modules")
+            ajv = os.path.join(modules, ".bin", "ajv")
+            if os.path.exists(ajv):
+                schema = os.path.join(os.environ["CITYMESH_SOURCE_DIR"], "api", "schemas",
+                                      "comparison.schema.json")
+                check = subprocess.run([ajv, "validate", "--spec=draft7", "--all-errors", "-s",
+                                        schema, "-d", os.path.join(compared, "comparison.json")],
+                                       capture_output=True, text=True, timeout=120)
+                self.assertEqual(check.returncode, 0, check.stdout + check.stderr)
+            self.assertEqual([c["label"] for c in comparison["columns"]],
+                             ["aerial", "aerial + mms + backpack"])
+            full_regions = {r["name"]: r["cmd"] for r in self.report["mesh"]["regions"]}
+            aerial_regions = {r["name"]: r["cmd"] for r in report["mesh"]["regions"]}
+            for row in comparison["regions"]:
+                name = row["name"]
+                self.assertAlmostEqual(row["cells"][1]["mean_m"], full_regions[name]["mean_m"],
+                                       places=9, msg=name)
+                self.assertAlmostEqual(row["cells"][0]["mean_m"], aerial_regions[name]["mean_m"],
+                                       places=9, msg=name)
+            with open(os.path.join(compared, "comparison.html")) as f:
+                html = f.read()
+            self.assertIn("<svg", html)
+            stored = client.get(f"/v1/comparisons/{comparison['id']}", record=False).json()
+            self.assertEqual(stored, comparison)
+            print(json.dumps({"platform_comparison_tiny": {
+                row["name"]: {"means_m": [c["mean_m"] if c else None for c in row["cells"]],
+                              "trend": row["trend"]}
+                for row in comparison["regions"] + [comparison["overall"]]}}))
+        finally:
+            server.cleanup()
+            shutil.rmtree(compared, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -107,16 +107,23 @@ class Response:
 
 
 class Client:
-    def __init__(self, url, token=None, timeout=30):
+    def __init__(self, url, token=None, timeout=30, ssl_context=None):
+        """`url` http://... or https://... (then `ssl_context` verifies the server)."""
         parts = urllib.parse.urlparse(url)
         self.host, self.port = parts.hostname, parts.port
+        self.https = parts.scheme == "https"
+        self.ssl_context = ssl_context
         self.token = token
         self.timeout = timeout
         self.conn = None
 
     def _connection(self):
         if self.conn is None:
-            self.conn = http.client.HTTPConnection(self.host, self.port, timeout=self.timeout)
+            if self.https:
+                self.conn = http.client.HTTPSConnection(self.host, self.port, timeout=self.timeout,
+                                                        context=self.ssl_context)
+            else:
+                self.conn = http.client.HTTPConnection(self.host, self.port, timeout=self.timeout)
         return self.conn
 
     def close(self):

@@ -21,7 +21,11 @@ import urllib.parse
 
 from harness import SOURCE_DIR, Client, Server, make_block, upload_file
 
-PUBLIC = {("GET", "/health"), ("OPTIONS", "/health"), ("GET", "/metrics")}
+# The operations anyone may call: health and metrics for monitoring, the OGC API landing page and
+# conformance and the OpenAPI document for SDI tooling, and the web console's static files (a
+# browser loads them before the user has signed in). Every other operation needs a token.
+PUBLIC = {("GET", "/health"), ("OPTIONS", "/health"), ("GET", "/metrics"), ("GET", "/"),
+          ("GET", "/conformance"), ("GET", "/api"), ("GET", "/console/{file}")}
 
 
 def spec_operations():
@@ -80,6 +84,7 @@ class IsolationTest(unittest.TestCase):
                   "{jobId}": self.job if real else "job_00000000000000000000",
                   "{taskId}": self.task["id"] if real else "task_00000000000000000000",
                   "{processId}": "reconstruct", "{path}": self.image,
+                  "{comparisonId}": "cmp_00000000000000000000",
                   "{name}": "block.json" if "/worker/" in template else "validate.json"}
         for key, value in values.items():
             template = template.replace(key, value)

@@ -56,6 +56,17 @@ absl::StatusOr<std::vector<Eigen::Vector3d>> ReadLas(const std::filesystem::path
   if (!(scale[0] > 0 && scale[1] > 0 && scale[2] > 0)) {
     return Bad(path, "scale factors must be positive");
   }
+  // The header's count and record length must fit the file before anything is allocated for
+  // them: a 300-byte file may announce 2^64 points of 65535 bytes (issue 10, hostile input).
+  std::error_code ec;
+  const uint64_t file_size = std::filesystem::file_size(path, ec);
+  if (ec) return absl::NotFoundError(path.string() + ": cannot read its size");
+  if (point_offset > file_size || count > (file_size - point_offset) / record_length) {
+    return Bad(path, "truncated: the header announces " + std::to_string(count) + " points of " +
+                         std::to_string(record_length) + " bytes from offset " +
+                         std::to_string(point_offset) + ", the file has " +
+                         std::to_string(file_size) + " bytes");
+  }
   in.clear();
   in.seekg(point_offset);
   std::vector<Eigen::Vector3d> points;

@@ -10,6 +10,7 @@
 #include "worker/export/export.h"
 #include "worker/mesh/mesh.h"
 #include "worker/stages/job_options.h"
+#include "worker/stages/preprocess_stages.h"
 #include "worker/stages/registry.h"
 #include "worker/stages/stage_io.h"
 
@@ -108,12 +109,17 @@ absl::StatusOr<nlohmann::json> RunDenseStage(const core::StageContext& context) 
   if (absl::Status s = options.Check(); !s.ok()) return absl::InvalidArgumentError(s.message());
   absl::StatusOr<api::Block> block = ReadTaskBlock(context.dir);
   if (!block.ok()) return block.status();
+  absl::StatusOr<Preprocessing> pre =
+      ReadPreprocessing(context.dir.inputs_dir() / "artifacts", &*block);
+  if (!pre.ok()) return pre.status();
   dense::DenseInputs inputs{.block = &*block,
                             .dataset_dir = context.dir.inputs_dir() / "dataset",
                             .model_dir = context.dir.inputs_dir() / "artifacts" / "sfm",
                             .output_dir = context.dir.outputs_dir(),
                             .task_index = context.task.index,
-                            .task_count = context.task.count};
+                            .task_count = context.task.count,
+                            .selected_images = std::move(pre->selected_images),
+                            .colour_luts = std::move(pre->colour_luts)};
   absl::StatusOr<dense::DenseSummary> summary =
       dense::RunDense(options, inputs, context.progress);
   if (!summary.ok()) return summary.status();

@@ -41,6 +41,9 @@ StageRegistry BuiltinStages(bool enable_test_stages) {
   registry.Register("features", RunFeaturesStage).IgnoreError();
   registry.Register("match", RunMatchStage).IgnoreError();
   registry.Register("sfm", RunSfmStage).IgnoreError();
+  registry.Register("select", RunSelectStage).IgnoreError();
+  registry.Register("equalize", RunEqualizeStage).IgnoreError();
+  registry.Register("mask", RunMaskStage).IgnoreError();
   registry.Register("dense", RunDenseStage).IgnoreError();
   registry.Register("fuse", RunFuseStage).IgnoreError();
   registry.Register("mesh", RunMeshStage).IgnoreError();

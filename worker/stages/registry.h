@@ -47,5 +47,9 @@ absl::StatusOr<nlohmann::json> RunExportStage(const core::StageContext& context)
 absl::StatusOr<nlohmann::json> RunEvaluateStage(const core::StageContext& context);
 // texture_stage.cc
 absl::StatusOr<nlohmann::json> RunTextureStage(const core::StageContext& context);
+// preprocess_stages.cc
+absl::StatusOr<nlohmann::json> RunSelectStage(const core::StageContext& context);
+absl::StatusOr<nlohmann::json> RunEqualizeStage(const core::StageContext& context);
+absl::StatusOr<nlohmann::json> RunMaskStage(const core::StageContext& context);
 
 }  // namespace citymesh::stages

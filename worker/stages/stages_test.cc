@@ -19,11 +19,13 @@ using ::testing::HasSubstr;
 
 TEST(StageRegistry, BuiltinStagesAreInThePipeline) {
   EXPECT_THAT(BuiltinStages(false).Names(),
-              ElementsAre("validate", "features", "match", "sfm", "dense", "fuse", "mesh",
+              ElementsAre("validate", "features", "match", "sfm", "select", "equalize", "mask",
+                          "dense", "fuse", "mesh",
                           "texture", "export", "evaluate"));
   StageRegistry with_tests = BuiltinStages(true);
   EXPECT_THAT(with_tests.Names(),
-              ElementsAre("validate", "features", "match", "sfm", "dense", "fuse", "mesh",
+              ElementsAre("validate", "features", "match", "sfm", "select", "equalize", "mask",
+                          "dense", "fuse", "mesh",
                           "texture", "export", "evaluate", "testing_sleep"));
   EXPECT_TRUE(with_tests.Find("testing_sleep")->testing_only);
   for (const std::string& name : with_tests.Names()) {

@@ -2,6 +2,7 @@
 // the artifacts of sfm and mesh → TextureInputs, summary → DIR/outputs/texture.json.
 #include "absl/strings/str_cat.h"
 #include "worker/stages/job_options.h"
+#include "worker/stages/preprocess_stages.h"
 #include "worker/stages/registry.h"
 #include "worker/stages/stage_io.h"
 #include "worker/texture/texture.h"
@@ -31,7 +32,11 @@ absl::StatusOr<nlohmann::json> RunTextureStage(const core::StageContext& context
   absl::StatusOr<api::Block> block = ReadTaskBlock(context.dir);
   if (!block.ok()) return block.status();
   const std::filesystem::path artifacts = context.dir.inputs_dir() / "artifacts";
+  absl::StatusOr<Preprocessing> pre = ReadPreprocessing(artifacts, &*block);
+  if (!pre.ok()) return pre.status();
   texture::TextureInputs inputs;
+  inputs.selected_images = std::move(pre->selected_images);
+  inputs.colour_luts = std::move(pre->colour_luts);
   inputs.block = &*block;
   inputs.dataset_dir = context.dir.inputs_dir() / "dataset";
   inputs.model_dir = artifacts / "sfm";

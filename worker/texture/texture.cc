@@ -91,12 +91,16 @@ nlohmann::json TextureSummary::ToJson() const {
   return j;
 }
 
-absl::StatusOr<std::vector<TextureView>> LoadViews(const TextureOptions& options,
-                                                   const api::Block& block,
-                                                   const fs::path& dataset_dir,
-                                                   const fs::path& model_dir) {
+absl::StatusOr<std::vector<TextureView>> LoadViews(
+    const TextureOptions& options, const api::Block& block, const fs::path& dataset_dir,
+    const fs::path& model_dir, const std::optional<std::set<std::string>>& selected,
+    const std::map<std::string, cv::Mat>& colour_luts) {
   absl::StatusOr<sfm::ColmapModel> model = sfm::ReadColmapText(model_dir);
   if (!model.ok()) return model.status();
+  if (selected) {
+    std::erase_if(model->images,
+                  [&](const sfm::ColmapImage& im) { return !selected->count(im.name); });
+  }
   std::map<int, sfm::Intrinsics> intrinsics;
   for (const sfm::ColmapCamera& c : model->cameras) {
     absl::StatusOr<sfm::Intrinsics> k = dense::IntrinsicsFromColmap(c);
@@ -139,6 +143,9 @@ absl::StatusOr<std::vector<TextureView>> LoadViews(const TextureOptions& options
     if (pixels.empty()) {
       status[i] = absl::InvalidArgumentError(absl::StrCat(image->file, ": cannot read"));
       return;
+    }
+    if (auto lut = colour_luts.find(image->file); lut != colour_luts.end()) {
+      cv::LUT(pixels, lut->second, pixels);
     }
     if (pixels.cols != full.width || pixels.rows != full.height) {
       status[i] = absl::InvalidArgumentError(absl::StrCat(image->file, ": image is ", pixels.cols,
@@ -213,7 +220,8 @@ absl::StatusOr<TextureSummary> RunTexture(const TextureOptions& options,
   try {
     progress.Report(0.0, "loading images");
     absl::StatusOr<std::vector<TextureView>> views =
-        LoadViews(options, *inputs.block, inputs.dataset_dir, inputs.model_dir);
+        LoadViews(options, *inputs.block, inputs.dataset_dir, inputs.model_dir,
+                  inputs.selected_images, inputs.colour_luts);
     if (!views.ok()) return views.status();
     if (views->empty()) {
       return absl::FailedPreconditionError(

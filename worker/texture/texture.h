@@ -43,6 +43,9 @@
 #include <Eigen/Core>
 #include <array>
 #include <filesystem>
+#include <map>
+#include <optional>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -179,13 +182,20 @@ struct TextureInputs {
   std::filesystem::path mesh;               // mesh.ply, local frame
   std::vector<std::filesystem::path> lods;  // mesh_lod1.ply, ... (finer first)
   std::filesystem::path output_dir;         // texture/ is written below it
+  // Pre-processing (issue 7): only these images may texture (the select stage's kept set),
+  // when set; per image file a 1×256 CV_8UC3 colour table applied with cv::LUT on load (the
+  // equalize stage).
+  std::optional<std::set<std::string>> selected_images;
+  std::map<std::string, cv::Mat> colour_luts;
 };
 
-// Every registered image of the model, loaded at max_image_size_px with its mask.
-absl::StatusOr<std::vector<TextureView>> LoadViews(const TextureOptions& options,
-                                                   const api::Block& block,
-                                                   const std::filesystem::path& dataset_dir,
-                                                   const std::filesystem::path& model_dir);
+// Every registered image of the model (of `selected`, when given), loaded at
+// max_image_size_px with its mask and its colour table from `colour_luts` applied.
+absl::StatusOr<std::vector<TextureView>> LoadViews(
+    const TextureOptions& options, const api::Block& block,
+    const std::filesystem::path& dataset_dir, const std::filesystem::path& model_dir,
+    const std::optional<std::set<std::string>>& selected = std::nullopt,
+    const std::map<std::string, cv::Mat>& colour_luts = {});
 
 // Steps 1–6 for one mesh.
 absl::StatusOr<exporter::ExportMesh> TextureMesh(const TextureOptions& options,

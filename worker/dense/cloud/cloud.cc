@@ -1,6 +1,7 @@
 #include "worker/dense/cloud/cloud.h"
 
 #include <algorithm>
+#include <cmath>
 
 #include "absl/strings/str_cat.h"
 #include "worker/dense/cloud/ply.h"
@@ -68,7 +69,11 @@ absl::StatusOr<DenseCloud> ReadCloudPly(const std::filesystem::path& path) {
     for (int k = 0; k < 3; ++k) {
       p.position[k] = static_cast<float>((*xyz[k])[i]);
       if (normal[k]) p.normal[k] = static_cast<float>((*normal[k])[i]);
-      if (rgb[k]) p.rgb[k] = static_cast<uint8_t>(std::clamp((*rgb[k])[i], 0.0, 255.0));
+      if (rgb[k]) {
+        // std::clamp passes NaN through, and NaN → uint8_t is undefined behaviour.
+        const double value = (*rgb[k])[i];
+        p.rgb[k] = std::isnan(value) ? 0 : static_cast<uint8_t>(std::clamp(value, 0.0, 255.0));
+      }
     }
     if (platform) {
       const double value = (*platform)[i];

@@ -146,6 +146,12 @@ absl::StatusOr<PlyTable> ReadPly(const std::filesystem::path& path) {
       long long count = -1;
       words >> element.name >> count;
       if (count < 0) return Bad(path, absl::StrCat("bad element line '", line, "'"));
+      // Two vertex elements would leave columns of different lengths (issue 10, hostile input).
+      if (element.name == "vertex") {
+        for (const ElementSpec& earlier : elements) {
+          if (earlier.name == "vertex") return Bad(path, "more than one vertex element");
+        }
+      }
       element.count = static_cast<size_t>(count);
       elements.push_back(element);
     } else if (keyword == "property") {
@@ -189,6 +195,20 @@ absl::StatusOr<PlyTable> ReadPly(const std::filesystem::path& path) {
   };
 
   for (const ElementSpec& element : elements) {
+    // Every row takes at least one byte per property (a digit in ascii), so a count the body
+    // cannot hold is refused before anything is allocated for it: a 100-byte file announcing
+    // 10^12 vertices must not ask for terabytes (issue 10, hostile input).
+    size_t min_row_bytes = 0;
+    for (const PropertySpec& property : element.properties) {
+      const PlyType first = property.is_list ? property.count_type : property.type;
+      min_row_bytes += ascii ? 1 : TypeSize(first);
+    }
+    const size_t body_left = ascii ? body.size() : static_cast<size_t>(end - p);
+    if (min_row_bytes > 0 && element.count > body_left / min_row_bytes) {
+      return Bad(path, absl::StrCat("element '", element.name, "' announces ", element.count,
+                                    " rows but the rest of the body has only ", body_left,
+                                    " bytes"));
+    }
     const bool is_vertex = element.name == "vertex";
     const bool is_face = element.name == "face";
     std::vector<std::vector<double>*> columns;
@@ -206,7 +226,9 @@ absl::StatusOr<PlyTable> ReadPly(const std::filesystem::path& path) {
       }
     }
     std::vector<uint32_t> polygon;
-    for (size_t row = 0; row < element.count; ++row) {
+    // An element without properties has nothing to read, however many rows it announces.
+    const size_t rows = element.properties.empty() ? 0 : element.count;
+    for (size_t row = 0; row < rows; ++row) {
       for (size_t k = 0; k < element.properties.size(); ++k) {
         const PropertySpec& property = element.properties[k];
         double value = 0;
@@ -217,11 +239,14 @@ absl::StatusOr<PlyTable> ReadPly(const std::filesystem::path& path) {
         }
         double count = 0;
         if (!next_value(property.count_type, &count)) return Bad(path, "truncated body");
-        if (count < 0 || count > 1e6) return Bad(path, "bad list length");
+        // Written so that NaN fails too: casting it to int would be undefined.
+        if (!(count >= 0 && count <= 1e6)) return Bad(path, "bad list length");
         polygon.clear();
         for (int i = 0; i < static_cast<int>(count); ++i) {
           if (!next_value(property.type, &value)) return Bad(path, "truncated body");
-          if (value < 0) return Bad(path, "negative vertex index in a face");
+          if (!(value >= 0 && value <= 4294967295.0)) {
+            return Bad(path, "face vertex index is negative, too large or not a number");
+          }
           polygon.push_back(static_cast<uint32_t>(value));
         }
         if (is_face && (property.name == "vertex_indices" || property.name == "vertex_index")) {

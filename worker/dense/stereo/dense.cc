@@ -61,9 +61,13 @@ struct LoadedView {
 
 absl::StatusOr<LoadedView> LoadView(const api::Block& block, const api::Image& image,
                                     const sfm::Intrinsics& full, const sfm::Pose& pose,
-                                    double scale, const fs::path& dataset_dir, bool want_color) {
+                                    double scale, const fs::path& dataset_dir, bool want_color,
+                                    const std::map<std::string, cv::Mat>& colour_luts) {
   cv::Mat pixels = cv::imread((dataset_dir / image.file).string(), cv::IMREAD_COLOR);
   if (pixels.empty()) return absl::InvalidArgumentError(absl::StrCat(image.file, ": cannot read"));
+  if (auto lut = colour_luts.find(image.file); lut != colour_luts.end()) {
+    cv::LUT(pixels, lut->second, pixels);
+  }
   if (pixels.cols != full.width || pixels.rows != full.height) {
     return absl::InvalidArgumentError(absl::StrCat(image.file, ": image is ", pixels.cols, "x",
                                                    pixels.rows, ", the model's camera ", full.width,
@@ -416,9 +420,14 @@ absl::StatusOr<DenseSummary> RunDense(const DenseOptions& options, const DenseIn
     }
   }
 
+  // The selected images are dealt out to the tasks in model order.
+  auto selected = [&](int i) {
+    return !inputs.selected_images || inputs.selected_images->count(model.images[i].name) > 0;
+  };
   std::vector<int> refs;
-  for (int r = 0; r < n; ++r) {
-    if (r % inputs.task_count == inputs.task_index) refs.push_back(r);
+  for (int r = 0, k = 0; r < n; ++r) {
+    if (!selected(r)) continue;
+    if (k++ % inputs.task_count == inputs.task_index) refs.push_back(r);
   }
   DenseSummary summary;
   summary.images = static_cast<int>(refs.size());
@@ -441,9 +450,22 @@ absl::StatusOr<DenseSummary> RunDense(const DenseOptions& options, const DenseIn
 
     try {
       absl::StatusOr<LoadedView> ref = LoadView(block, *block_images[r], full, poses[r], scale,
-                                                inputs.dataset_dir, /*want_color=*/true);
+                                                inputs.dataset_dir, /*want_color=*/true,
+                                                inputs.colour_luts);
       if (!ref.ok()) return ref.status();
-      const std::vector<int> neighbors = DenseNeighbors(options, model, platforms, r);
+      std::vector<int> neighbors;
+      if (!inputs.selected_images) {
+        neighbors = DenseNeighbors(options, model, platforms, r);
+      } else {
+        // Ranked over every view, then the best selected ones.
+        DenseOptions all = options;
+        all.max_neighbors = n;
+        for (int j : DenseNeighbors(all, model, platforms, r)) {
+          if (selected(j) && static_cast<int>(neighbors.size()) < options.max_neighbors) {
+            neighbors.push_back(j);
+          }
+        }
+      }
       std::vector<PairDepth> depths;
       for (int j : neighbors) {
         const sfm::ColmapImage& src_im = model.images[j];
@@ -452,7 +474,8 @@ absl::StatusOr<DenseSummary> RunDense(const DenseOptions& options, const DenseIn
         const double src_scale =
             std::min(1.0, 0.5 * (grid.fx + grid.fy) / (0.5 * (src_full.fx() + src_full.fy())));
         absl::StatusOr<LoadedView> src = LoadView(block, *block_images[j], src_full, poses[j],
-                                                  src_scale, inputs.dataset_dir, false);
+                                                  src_scale, inputs.dataset_dir, false,
+                                                  inputs.colour_luts);
         if (!src.ok()) return src.status();
         // Sparse points of both views: they set the rectified disparity range.
         std::vector<int> ids;

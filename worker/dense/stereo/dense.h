@@ -9,6 +9,9 @@
 #pragma once
 
 #include <filesystem>
+#include <map>
+#include <optional>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -82,6 +85,12 @@ struct DenseInputs {
   // images.txt) satisfies r % task_count == task_index.
   int task_index = 0;
   int task_count = 1;
+  // Pre-processing (issue 7). When set, only these images (the select stage's kept set) are
+  // reference or neighbour views. colour_luts: per image file a 1×256 CV_8UC3 table applied
+  // with cv::LUT right after the image is read (the equalize stage; images without one are
+  // used as they are).
+  std::optional<std::set<std::string>> selected_images;
+  std::map<std::string, cv::Mat> colour_luts;
 };
 
 struct DenseImageSummary {

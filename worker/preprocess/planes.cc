@@ -1,0 +1,189 @@
+// FindPlanes: voxel resampling, PCL RANSAC plane extraction, in-plane connected pieces, corners.
+// The only translation unit of this library that includes PCL (compile time).
+#include <pcl/ModelCoefficients.h>
+#include <pcl/point_types.h>
+#include <pcl/sample_consensus/method_types.h>
+#include <pcl/sample_consensus/model_types.h>
+#include <pcl/segmentation/sac_segmentation.h>
+
+#include <algorithm>
+#include <cmath>
+#include <map>
+#include <tuple>
+
+#include "worker/preprocess/preprocess.h"
+
+namespace citymesh::preprocess {
+namespace {
+
+// Percentile of a copy (robust extent: a few stray inliers do not stretch the rectangle).
+double Percentile(std::vector<double> v, double q) {
+  if (v.empty()) return 0;
+  const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * (v.size() - 1) + 0.5));
+  std::nth_element(v.begin(), v.begin() + k, v.end());
+  return v[k];
+}
+
+// In-plane axes: u horizontal for façades (along the wall), x for horizontal planes.
+std::pair<Eigen::Vector3d, Eigen::Vector3d> PlaneAxes(const Eigen::Vector3d& n) {
+  Eigen::Vector3d u = Eigen::Vector3d::UnitZ().cross(n);
+  if (u.norm() < 0.3) u = Eigen::Vector3d::UnitX() - n * n.x();
+  u.normalize();
+  return {u, n.cross(u).normalized()};
+}
+
+}  // namespace
+
+absl::Status PlaneOptions::Check() const {
+  if (!(sample_spacing_m > 0)) return absl::InvalidArgumentError("sample_spacing_m: must be > 0");
+  if (!(distance_threshold_m > 0)) {
+    return absl::InvalidArgumentError("distance_threshold_m: must be > 0");
+  }
+  if (ransac_iterations < 1) return absl::InvalidArgumentError("ransac_iterations: must be >= 1");
+  if (min_points < 3) return absl::InvalidArgumentError("min_points: must be >= 3");
+  if (!(connect_cell_m > 0)) return absl::InvalidArgumentError("connect_cell_m: must be > 0");
+  if (max_planes < 1) return absl::InvalidArgumentError("max_planes: must be >= 1");
+  if (!(axis_tolerance_deg >= 0 && axis_tolerance_deg < 45)) {
+    return absl::InvalidArgumentError("axis_tolerance_deg: must be in [0, 45)");
+  }
+  return absl::OkStatus();
+}
+
+std::vector<Plane> FindPlanes(const PlaneOptions& options,
+                              const std::vector<Eigen::Vector3d>& points,
+                              const std::vector<Eigen::Vector3d>& toward_cameras,
+                              std::vector<Eigen::Vector3d>* resampled_out) {
+  // 1. Resample: centroid (and mean camera direction) per voxel.
+  struct Cell {
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero(), dir = Eigen::Vector3d::Zero();
+    int n = 0;
+  };
+  std::map<std::tuple<int64_t, int64_t, int64_t>, Cell> cells;
+  for (size_t i = 0; i < points.size(); ++i) {
+    const Eigen::Vector3d& p = points[i];
+    const auto key = std::make_tuple(static_cast<int64_t>(std::floor(p.x() / options.sample_spacing_m)),
+                                     static_cast<int64_t>(std::floor(p.y() / options.sample_spacing_m)),
+                                     static_cast<int64_t>(std::floor(p.z() / options.sample_spacing_m)));
+    Cell& c = cells[key];
+    c.sum += p;
+    if (i < toward_cameras.size()) c.dir += toward_cameras[i];
+    ++c.n;
+  }
+  std::vector<Eigen::Vector3d> samples, dirs;
+  for (const auto& [key, c] : cells) {
+    samples.push_back(c.sum / c.n);
+    dirs.push_back(c.dir.norm() > 0 ? Eigen::Vector3d(c.dir.normalized()) : Eigen::Vector3d::Zero());
+  }
+  if (resampled_out != nullptr) *resampled_out = samples;
+
+  // 2. Iterative RANSAC on the points not yet explained.
+  std::vector<int> remaining(samples.size());
+  for (size_t i = 0; i < samples.size(); ++i) remaining[i] = static_cast<int>(i);
+  std::vector<Plane> planes;
+  const double cos_tol = std::cos(options.axis_tolerance_deg * M_PI / 180);
+  for (int round = 0; round < 4 * options.max_planes &&
+                      static_cast<int>(planes.size()) < options.max_planes &&
+                      static_cast<int>(remaining.size()) >= options.min_points;
+       ++round) {
+    pcl::PointCloud<pcl::PointXYZ>::Ptr cloud(new pcl::PointCloud<pcl::PointXYZ>);
+    cloud->reserve(remaining.size());
+    for (int i : remaining) {
+      cloud->push_back(pcl::PointXYZ(static_cast<float>(samples[i].x()),
+                                     static_cast<float>(samples[i].y()),
+                                     static_cast<float>(samples[i].z())));
+    }
+    pcl::SACSegmentation<pcl::PointXYZ> seg;
+    seg.setOptimizeCoefficients(true);
+    seg.setModelType(pcl::SACMODEL_PLANE);
+    seg.setMethodType(pcl::SAC_RANSAC);
+    seg.setDistanceThreshold(options.distance_threshold_m);
+    seg.setMaxIterations(options.ransac_iterations);
+    seg.setInputCloud(cloud);
+    pcl::PointIndices inliers;
+    pcl::ModelCoefficients coefficients;
+    seg.segment(inliers, coefficients);
+    if (static_cast<int>(inliers.indices.size()) < options.min_points ||
+        coefficients.values.size() != 4) {
+      break;
+    }
+    Eigen::Vector3d n(coefficients.values[0], coefficients.values[1], coefficients.values[2]);
+    const double norm = n.norm();
+    if (!(norm > 0)) break;
+    n /= norm;
+    double d = -coefficients.values[3] / norm;
+    std::vector<int> members;
+    for (int k : inliers.indices) members.push_back(remaining[k]);
+    std::vector<char> taken(samples.size(), 0);
+    for (int m : members) taken[m] = 1;
+    std::vector<int> rest;
+    for (int i : remaining) {
+      if (!taken[i]) rest.push_back(i);
+    }
+    remaining.swap(rest);
+
+    const bool facade = std::abs(n.z()) < std::sin(options.axis_tolerance_deg * M_PI / 180);
+    const bool horizontal = std::abs(n.z()) > cos_tol;
+    if (!facade && !horizontal) continue;  // a slanted fit across structures
+    // Orientation: façades towards the cameras that see their points, horizontal planes up.
+    if (facade) {
+      Eigen::Vector3d toward = Eigen::Vector3d::Zero();
+      for (int m : members) toward += dirs[m];
+      if (toward.dot(n) < 0) n = -n, d = -d;
+    } else if (n.z() < 0) {
+      n = -n, d = -d;
+    }
+    const auto [u, v] = PlaneAxes(n);
+    // 3. Connected pieces on a grid in the plane (two coplanar walls of different buildings
+    // are different planes).
+    std::map<std::pair<int64_t, int64_t>, std::vector<int>> grid;
+    for (int m : members) {
+      grid[{static_cast<int64_t>(std::floor(samples[m].dot(u) / options.connect_cell_m)),
+            static_cast<int64_t>(std::floor(samples[m].dot(v) / options.connect_cell_m))}]
+          .push_back(m);
+    }
+    std::map<std::pair<int64_t, int64_t>, int> label;
+    for (const auto& [key, list] : grid) {
+      if (label.count(key)) continue;
+      std::vector<std::pair<int64_t, int64_t>> stack = {key};
+      const int id = static_cast<int>(label.size());
+      label[key] = id;
+      std::vector<int> piece;
+      while (!stack.empty()) {
+        const auto c = stack.back();
+        stack.pop_back();
+        const auto& pts = grid.at(c);
+        piece.insert(piece.end(), pts.begin(), pts.end());
+        for (int du = -1; du <= 1; ++du) {
+          for (int dv = -1; dv <= 1; ++dv) {
+            const std::pair<int64_t, int64_t> nb{c.first + du, c.second + dv};
+            if (grid.count(nb) && !label.count(nb)) {
+              label[nb] = id;
+              stack.push_back(nb);
+            }
+          }
+        }
+      }
+      if (static_cast<int>(piece.size()) < options.min_points) continue;
+      Plane plane;
+      plane.normal = n;
+      plane.d = d;
+      plane.facade = facade;
+      std::vector<double> us, vs;
+      for (int m : piece) {
+        plane.points.push_back(samples[m]);
+        us.push_back(samples[m].dot(u));
+        vs.push_back(samples[m].dot(v));
+      }
+      const double u0 = Percentile(us, 0.02), u1 = Percentile(us, 0.98);
+      const double v0 = Percentile(vs, 0.02), v1 = Percentile(vs, 0.98);
+      auto at = [&](double a, double b) -> Eigen::Vector3d { return a * u + b * v + d * n; };
+      plane.corners = {at(u0, v0), at(u1, v0), at(u1, v1), at(u0, v1)};
+      plane.centre = at(0.5 * (u0 + u1), 0.5 * (v0 + v1));
+      planes.push_back(std::move(plane));
+      if (static_cast<int>(planes.size()) >= options.max_planes) break;
+    }
+  }
+  return planes;
+}
+
+}  // namespace citymesh::preprocess
