@@ -191,8 +191,13 @@ def main():
         probe.delete(f"/jobs/{long_job}", record=False)
         fives = server_5xx(probe)
         probe.close()
-        time.sleep(1)
+        # Closed connections take a moment to be reaped (the server notices the peer's FIN on its
+        # next read); a leak stays. Wait up to 15 s for the count to settle back.
+        settle_deadline = time.time() + 15
         after_fds = fd_count(pid)
+        while after_fds > idle_fds and time.time() < settle_deadline:
+            time.sleep(0.5)
+            after_fds = fd_count(pid)
 
         def median(values):
             values = sorted(values)
