@@ -37,6 +37,17 @@ void Check(sqlite3* db, int rc, std::string_view what) {
 }
 constexpr int kBusyTimeoutMs = 5000;
 constexpr int kMaxBusyRetries = 50;
+// Reader connections kept open between reads. Each costs two descriptors (the database and its
+// WAL); a burst of concurrent reads opens more, and those extra ones are closed again when
+// released, so a load spike does not leave the pool (and the process's descriptor count) at its
+// high-water mark.
+//
+// The pool is filled when the store opens, with one more than the server's threads that read at
+// once in practice (two I/O threads, the validator, the lease reaper), so a steady server neither
+// opens nor closes readers and its descriptor count stays flat. (SQLite keeps a closed
+// connection's database descriptor open while other connections hold locks on the file, so
+// closing is not free either.)
+constexpr size_t kMaxIdleReaders = 4;
 }  // namespace
 
 Stmt::~Stmt() {
@@ -150,6 +161,17 @@ absl::StatusOr<std::unique_ptr<Store>> Store::Open(const std::string& path) {
     }
     std::this_thread::sleep_for(std::chrono::milliseconds(100));
   }
+  for (size_t i = 0; i < kMaxIdleReaders; ++i) {
+    auto reader = Conn::Open(path, /*read_only=*/true);
+    if (!reader.ok()) return reader.status();
+    try {
+      // A first read transaction opens the WAL too, so the reader's descriptors are all open now.
+      (*reader)->Exec("BEGIN; SELECT count(*) FROM sqlite_master; COMMIT");
+    } catch (const DbError& e) {
+      return absl::UnavailableError(Cat("opening a reader on ", path, ": ", e.what()));
+    }
+    store->idle_readers_.push_back(std::move(*reader));
+  }
   return store;
 }
 
@@ -200,8 +222,19 @@ absl::StatusOr<std::unique_ptr<Conn>> Store::AcquireReader() {
 }
 
 void Store::ReleaseReader(std::unique_ptr<Conn> conn) {
+  {
+    std::lock_guard<std::mutex> lock(readers_mutex_);
+    if (idle_readers_.size() < kMaxIdleReaders) {
+      idle_readers_.push_back(std::move(conn));
+      return;
+    }
+  }
+  conn.reset();  // closed outside the lock
+}
+
+size_t Store::idle_readers() const {
   std::lock_guard<std::mutex> lock(readers_mutex_);
-  idle_readers_.push_back(std::move(conn));
+  return idle_readers_.size();
 }
 
 absl::Status Store::Read(const std::function<absl::Status(Conn&)>& fn) {

@@ -126,6 +126,8 @@ class Store {
   const std::string& path() const { return path_; }
   // Counts the retries Write/Read needed because of SQLITE_BUSY (exposed for tests and metrics).
   int64_t busy_retries() const { return busy_retries_; }
+  // Reader connections open and idle in the pool (bounded; exposed for tests).
+  size_t idle_readers() const;
 
  private:
   Store() = default;
@@ -135,7 +137,7 @@ class Store {
   std::string path_;
   std::mutex write_mutex_;
   std::unique_ptr<Conn> writer_;
-  std::mutex readers_mutex_;
+  mutable std::mutex readers_mutex_;
   std::vector<std::unique_ptr<Conn>> idle_readers_;
   std::atomic<int64_t> busy_retries_{0};
 };

@@ -5,6 +5,7 @@
 #include <atomic>
 #include <filesystem>
 #include <thread>
+#include <vector>
 
 #include "server/store/blob.h"
 #include "server/store/db.h"
@@ -64,6 +65,38 @@ TEST(Store, WriteRollsBackUnlessOk) {
     return absl::OkStatus();
   }).ok());
   EXPECT_EQ(count, 1);
+  fs::remove_all(dir);
+}
+
+// A burst of concurrent reads opens one reader connection each; after the burst the pool keeps
+// only a bounded number open, so a load spike does not leave its descriptors behind.
+TEST(Store, ReaderPoolShrinksBackAfterABurst) {
+  fs::path dir = TempDir("readers");
+  auto store = *Store::Open((dir / "db").string());
+  EXPECT_EQ(store->idle_readers(), 4u);
+  constexpr int kConcurrent = 6;
+  std::atomic<int> inside{0};
+  std::vector<std::thread> readers;
+  for (int i = 0; i < kConcurrent; ++i) {
+    readers.emplace_back([&] {
+      EXPECT_TRUE(store->Read([&](Conn& c) {
+        c.Prepare("SELECT count(*) FROM tenants").Step();
+        ++inside;
+        // Hold the connection until every reader has its own one open at the same time.
+        while (inside.load() < kConcurrent) std::this_thread::yield();
+        return absl::OkStatus();
+      }).ok());
+    });
+  }
+  for (auto& t : readers) t.join();
+  EXPECT_EQ(inside.load(), kConcurrent);
+  // Filled on open, back to the same size after the burst.
+  EXPECT_EQ(store->idle_readers(), 4u);
+  // The pooled connections still work.
+  EXPECT_TRUE(store->Read([](Conn& c) {
+    c.Prepare("SELECT 1").Step();
+    return absl::OkStatus();
+  }).ok());
   fs::remove_all(dir);
 }
 

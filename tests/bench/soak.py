@@ -45,6 +45,17 @@ def fd_count(pid):
     return len(os.listdir(f"/proc/{pid}/fd"))
 
 
+def fd_targets(pid):
+    """What each open descriptor points at ("socket:[123]", a file path, ...), to name a leak."""
+    targets = {}
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            targets[int(fd)] = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            pass
+    return targets
+
+
 def server_5xx(client):
     text = client.get("/metrics", record=False).body.decode()
     total = 0
@@ -156,9 +167,15 @@ def main():
                                      "options": {"stages": ["validate", "testing_sleep"],
                                                  "testing": {"seconds": args.seconds + 120}}},
                                record=False).json()["jobID"]
-        time.sleep(1)
         client.close()
+        # A two-second burst first, so the server's bounded pools (SQLite reader connections) are
+        # at their resting size when the idle baseline is taken; growth past it is a leak.
+        subprocess.run(["wrk", "-t2", "-c50", "-d2s", "-H", f"Authorization: Bearer {token}",
+                        f"{server.url}/jobs/{long_job}"], stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL, check=False)
+        time.sleep(2)
         idle_fds = fd_count(pid)
+        idle_targets = fd_targets(pid)
 
         workers = [Worker(server.url, worker_token) for _ in range(args.workers)]
         threads = [threading.Thread(target=uploader, args=(server.url, token, stop, counts, i),
@@ -198,6 +215,11 @@ def main():
         while after_fds > idle_fds and time.time() < settle_deadline:
             time.sleep(0.5)
             after_fds = fd_count(pid)
+        after_targets = fd_targets(pid)
+        new_targets = sorted(f"{fd} → {target}" for fd, target in after_targets.items()
+                             if idle_targets.get(fd) != target)
+        if os.environ.get("SOAK_DEBUG_FDS"):
+            print("idle:", sorted(idle_targets.items()), "\nafter:", sorted(after_targets.items()))
 
         def median(values):
             values = sorted(values)
@@ -225,6 +247,7 @@ def main():
             "rss_growth": round(growth, 4) if growth is not None else None,
             "fds_idle": idle_fds, "fds_peak": max(s[2] for s in samples) if samples else None,
             "fds_after": after_fds,
+            "fds_new": new_targets,
             "uploads_completed": counts.values.get("uploads_completed", 0),
             "upload_errors": counts.values.get("upload_errors", 0),
             "jobs_successful": counts.values.get("jobs_successful", 0),
@@ -239,7 +262,8 @@ def main():
             if fives or result["client_5xx"] or result["poll_non_2xx"]:
                 problems.append("5xx or non-2xx answers")
             if after_fds > idle_fds + 2:
-                problems.append(f"file descriptors {idle_fds} idle → {after_fds} after the load")
+                problems.append(f"file descriptors {idle_fds} idle → {after_fds} after the load; "
+                                f"new: {', '.join(new_targets)}")
             if result["upload_errors"] or result["jobs_failed"]:
                 problems.append("failed uploads or jobs")
             if not result["uploads_completed"] or not result["jobs_successful"]:
