@@ -1252,6 +1252,49 @@ paths:
 
         '4XX':
           $ref: '#/components/responses/ClientError'
+  /v1/worker/tasks/{taskId}/placed:
+    parameters:
+      - $ref: '#/components/parameters/taskId'
+    post:
+      tags: [worker]
+      operationId: placeTaskOutput
+      summary: Record an output the worker wrote into the shared data directory
+      description: |
+        Shared storage (a worker started with `--shared-data` mounts the server's data directory):
+        instead of uploading an output, the worker writes it as `file` into the lease's
+        `placed_dir` (Task) and posts this. The server hashes the file itself, compares with the
+        given sha256 and size (422 and the file removed when they differ), moves it to its staging
+        name and records it exactly as an upload; `complete` then lists it as usual.
+      security:
+        - workerToken: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/PlacedRequest'
+      responses:
+        '200':
+          description: Recorded as an output of this lease.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/OutputFile'
+        '400':
+          $ref: '#/components/responses/BadRequest'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '409':
+          $ref: '#/components/responses/Conflict'
+        '422':
+          $ref: '#/components/responses/Unprocessable'
+
+        '4XX':
+          $ref: '#/components/responses/ClientError'
   /v1/worker/tasks/{taskId}/complete:
     parameters:
       - $ref: '#/components/parameters/taskId'
@@ -1885,6 +1928,11 @@ components:
         size:
           type: [integer, 'null']
           minimum: 0
+        path:
+          type: string
+          description: |
+            Where the input is stored, relative to the server's data directory: a worker that
+            mounts it (`--shared-data`) reads it there instead of downloading `href`.
 
     Task:
       type: object
@@ -1921,6 +1969,11 @@ components:
           type: array
           items:
             $ref: '#/components/schemas/TaskInput'
+        placed_dir:
+          type: string
+          description: |
+            Relative to the server's data directory: the folder where a worker that mounts it
+            writes this lease's outputs before `POST .../placed`.
 
     HeartbeatRequest:
       type: object
@@ -1958,6 +2011,25 @@ components:
         sha256:
           type: string
           pattern: '^[0-9a-f]{64}$'
+        size:
+          type: integer
+          minimum: 0
+
+    PlacedRequest:
+      type: object
+      required: [lease_id, name, file]
+      properties:
+        lease_id:
+          type: string
+        name:
+          type: string
+          description: The output's artifact name, as for an upload.
+        file:
+          type: string
+          description: A plain file name inside the lease's `placed_dir`.
+        sha256:
+          type: string
+          pattern: '^[0-9a-fA-F]{64}$'
         size:
           type: integer
           minimum: 0

@@ -59,6 +59,10 @@ int main(int argc, char** argv) {
                  "on SIGTERM, let running tasks finish for this long before abandoning them")
       ->check(CLI::Range(0.0, 3600.0));
   app.add_flag("--keep-task-dirs", keep_task_dirs, "leave task directories (debugging)");
+  std::string shared_data;
+  app.add_option("--shared-data", shared_data,
+                 "the server's data directory as mounted here (NFS, Lustre): read inputs and "
+                 "write outputs in place instead of over HTTP");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error")
       ->check(CLI::IsMember({"trace", "debug", "info", "warn", "error"}));
 
@@ -98,6 +102,11 @@ int main(int argc, char** argv) {
     LogEvent(spdlog::level::err, "cannot create scratch directory",
              {{"scratch", scratch}, {"error", error.message()}});
     return 1;
+  }
+  if (!shared_data.empty() && !fs::is_directory(shared_data, error)) {
+    std::fprintf(stderr, "citymesh-worker: --shared-data %s is not a directory\n",
+                 shared_data.c_str());
+    return 2;
   }
   if (int removed = citymesh::service::RemoveStaleTaskDirs(scratch); removed > 0) {
     LogEvent(spdlog::level::info, "removed task directories of dead workers",
@@ -145,6 +154,7 @@ int main(int argc, char** argv) {
   if (memory_limit > 0) executor_options.memory_limit_bytes = memory_limit;
   executor_options.enable_test_stages = enable_test_stages;
   executor_options.keep_task_dirs = keep_task_dirs;
+  if (!shared_data.empty()) executor_options.shared_data_dir = fs::absolute(shared_data);
 
   std::atomic<int> completed{0}, leased{0};
   std::atomic<bool> auth_refused{false};

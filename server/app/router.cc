@@ -610,6 +610,8 @@ absl::StatusOr<Response> App::Route(Request& request) {
       absl::StatusOr<nlohmann::json> answer;
       if (action == "heartbeat") {
         answer = scheduler_->Heartbeat(task, *body);
+      } else if (action == "placed") {
+        answer = scheduler_->Place(task, *body);
       } else if (action == "complete") {
         answer = scheduler_->Complete(task, *body);
       } else if (action == "fail") {

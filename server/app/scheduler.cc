@@ -806,6 +806,7 @@ absl::StatusOr<std::optional<nlohmann::json>> Scheduler::Lease(const nlohmann::j
         std::string name = "dataset/" + f.Text(0);
         inputs.push_back({{"name", name},
                           {"href", base + api::EncodeUrlPath(name)},
+                          {"path", layout_.StoredPath(layout_.DatasetFile(dataset, f.Text(0)))},
                           {"sha256", f.Text(1)},
                           {"size", f.Int(2)}});
       }
@@ -819,7 +820,7 @@ absl::StatusOr<std::optional<nlohmann::json>> Scheduler::Lease(const nlohmann::j
         for (std::string_view dep : spec->depends_on) wanted.insert(std::string(dep));
       }
       auto a = c.Prepare(
-                    "SELECT name, sha256, size, stage FROM artifacts WHERE job_id = ? "
+                    "SELECT name, sha256, size, stage, blob_path FROM artifacts WHERE job_id = ? "
                     "ORDER BY name")
                    .BindAll(task.job);
       while (a.Step()) {
@@ -827,6 +828,7 @@ absl::StatusOr<std::optional<nlohmann::json>> Scheduler::Lease(const nlohmann::j
         std::string name = "artifacts/" + a.Text(0);
         inputs.push_back({{"name", name},
                           {"href", base + api::EncodeUrlPath(name)},
+                          {"path", layout_.StoredPath(layout_.Resolve(a.Text(4)))},
                           {"sha256", a.Text(1)},
                           {"size", a.Int(2)}});
       }
@@ -844,6 +846,9 @@ absl::StatusOr<std::optional<nlohmann::json>> Scheduler::Lease(const nlohmann::j
         {"heartbeat_interval_s", std::max(1, options_.lease_seconds / 3)},
         {"options", options.is_object() ? options : nlohmann::json::object()},
         {"inputs", inputs},
+        // For workers that mount the data directory (shared storage): inputs[].path and this
+        // folder are relative to it. Workers without the mount ignore both and use HTTP.
+        {"placed_dir", layout_.StoredPath(layout_.PlacedDir(task.job, task_id, lease_id))},
     };
     job_touched = task.job;
     RefreshProgress(c, task.job, now);
@@ -980,6 +985,75 @@ absl::Status Scheduler::RecordOutput(const std::string& task, const std::string&
         .Run();
     return absl::OkStatus();
   });
+}
+
+absl::StatusOr<nlohmann::json> Scheduler::Place(const std::string& task,
+                                                const nlohmann::json& body) {
+  auto text_field = [&](const char* key) -> std::optional<std::string> {
+    if (!body.is_object() || !body.contains(key) || !body[key].is_string()) return std::nullopt;
+    return body[key].get<std::string>();
+  };
+  auto lease_id = text_field("lease_id"), name = text_field("name"), file = text_field("file"),
+       claimed_sha = text_field("sha256");
+  if (!lease_id) return HttpError(400, "invalid-placed", "\"lease_id\" is required", "/lease_id");
+  if (!name) return HttpError(400, "invalid-placed", "\"name\" is required", "/name");
+  if (!file) return HttpError(400, "invalid-placed", "\"file\" is required", "/file");
+  // One plain file name inside the lease's placed_dir: nothing else of the data directory can be
+  // named, whatever the worker sends.
+  if (file->empty() || *file == "." || *file == ".." ||
+      file->find_first_of(std::string_view("/\\\0", 3)) != std::string::npos) {
+    return HttpError(400, "invalid-path", "\"file\" must be a plain file name in placed_dir",
+                     "/file");
+  }
+  if (claimed_sha) {
+    std::transform(claimed_sha->begin(), claimed_sha->end(), claimed_sha->begin(), ::tolower);
+    if (!IsSha256Hex(*claimed_sha)) {
+      return HttpError(400, "invalid-sha256", "\"sha256\" must be 64 hex digits", "/sha256");
+    }
+  }
+  auto staged = StagingPath(task, *lease_id, *name);  // checks the name and the lease
+  if (!staged.ok()) return staged.status();
+  std::string job;
+  absl::Status read = store_.Read([&](Conn& c) -> absl::Status {
+    job = LoadTask(c, task).job;
+    return absl::OkStatus();
+  });
+  if (!read.ok()) return read;
+  const std::filesystem::path placed = layout_.PlacedDir(job, task, *lease_id) / *file;
+  std::error_code ec;
+  const auto status = std::filesystem::symlink_status(placed, ec);
+  if (ec || !std::filesystem::is_regular_file(status)) {
+    return HttpError(422, "output-missing",
+                     Cat("output '", *name, "': no regular file '", *file,
+                         "' in the lease's placed_dir"),
+                     "/file");
+  }
+  // Hashed on this thread, as an upload is hashed while it streams in.
+  auto sha = Sha256OfFile(placed);
+  if (!sha.ok()) return sha.status();
+  const int64_t size = static_cast<int64_t>(std::filesystem::file_size(placed, ec));
+  if (ec) return FileError("reading", placed, ec.value());
+  if (claimed_sha && *claimed_sha != *sha) {
+    std::filesystem::remove(placed, ec);
+    return HttpError(422, "sha256-mismatch",
+                     Cat("output '", *name, "' has sha256 ", *sha, " but the worker says ",
+                         *claimed_sha),
+                     "/sha256");
+  }
+  if (body.contains("size") && body["size"].is_number_integer() &&
+      body["size"].get<int64_t>() != size) {
+    std::filesystem::remove(placed, ec);
+    return HttpError(422, "size-mismatch",
+                     Cat("output '", *name, "' has ", size, " bytes, not ",
+                         body["size"].get<int64_t>()),
+                     "/size");
+  }
+  if (absl::Status moved = DurableRename(placed, *staged); !moved.ok()) return moved;
+  if (absl::Status recorded = RecordOutput(task, *lease_id, *name, *sha, size, *staged);
+      !recorded.ok()) {
+    return recorded;
+  }
+  return nlohmann::json{{"name", *name}, {"sha256", *sha}, {"size", size}};
 }
 
 absl::StatusOr<nlohmann::json> Scheduler::Complete(const std::string& task,

@@ -83,6 +83,11 @@ class Scheduler {
   absl::Status RecordOutput(const std::string& task, const std::string& lease_id,
                             const std::string& name, const std::string& sha256, int64_t size,
                             const std::filesystem::path& staged);
+  // Body of POST /v1/worker/tasks/{task}/placed: an output a worker that mounts the data
+  // directory wrote into the lease's placed_dir itself ({lease_id, name, file, sha256, size}).
+  // The file is hashed here (the server trusts no worker's sha256), then moved to its staging
+  // name and recorded as if it had been uploaded.
+  absl::StatusOr<nlohmann::json> Place(const std::string& task, const nlohmann::json& body);
   absl::StatusOr<nlohmann::json> Complete(const std::string& task, const nlohmann::json& body);
   absl::StatusOr<nlohmann::json> Fail(const std::string& task, const nlohmann::json& body);
 

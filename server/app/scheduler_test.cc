@@ -1,5 +1,8 @@
 #include <gtest/gtest.h>
 
+#include <filesystem>
+#include <fstream>
+
 #include "server/app/test_util.h"
 
 namespace citymesh::server {
@@ -237,6 +240,63 @@ TEST(Scheduler, OutputsMustBeUploadedAsListed) {
                       {{"x-lease-id", task["lease_id"]}}, &h.worker());
   EXPECT_EQ(input.status, 200);
   EXPECT_EQ(input.file_bytes(), Harness::ImageA());
+}
+
+// Shared storage: the lease names where inputs are stored and where outputs may be placed; a
+// placed file is hashed by the server, refused when it differs or is not a plain file, and
+// completes the task like an upload.
+TEST(Scheduler, PlacedOutputsAreHashedByTheServerAndComplete) {
+  Harness h;
+  h.Submit({{"stages", {"validate"}}});
+  auto task = h.Lease();
+  ASSERT_TRUE(task.contains("placed_dir")) << task.dump();
+  ASSERT_FALSE(task["inputs"].empty());
+  for (const auto& input : task["inputs"]) {
+    // Each input's path names the stored file (here: the same bytes the href serves).
+    ASSERT_TRUE(input.contains("path")) << input.dump();
+    EXPECT_TRUE(std::filesystem::is_regular_file(h.dir() / input["path"].get<std::string>()))
+        << input["path"];
+  }
+  const std::filesystem::path placed_dir = h.dir() / task["placed_dir"].get<std::string>();
+  std::filesystem::create_directories(placed_dir);
+  const std::string bytes = "{\"valid\": true}";
+  auto place = [&](const std::string& file, const std::string& sha) {
+    return h.Worker("POST", Path(task, "placed"),
+                    {{"lease_id", task["lease_id"]},
+                     {"name", "validate.json"},
+                     {"file", file},
+                     {"sha256", sha},
+                     {"size", bytes.size()}});
+  };
+  {
+    std::ofstream(placed_dir / "out-0") << bytes;
+  }
+  // A wrong sha256 is refused and the placed file removed.
+  auto wrong = place("out-0", std::string(64, 'a'));
+  EXPECT_EQ(wrong.status, 422) << wrong.body;
+  EXPECT_FALSE(std::filesystem::exists(placed_dir / "out-0"));
+  // Only plain names inside placed_dir; symlinks (to anything) are not files the worker wrote.
+  EXPECT_EQ(place("../../../../citymesh.db", Sha256Hex(bytes)).status, 400);
+  std::filesystem::create_symlink(h.dir() / "citymesh.db", placed_dir / "link");
+  EXPECT_EQ(place("link", Sha256Hex(bytes)).status, 422);
+  EXPECT_EQ(place("absent", Sha256Hex(bytes)).status, 422);
+  // Another lease's id is 409, as for an upload.
+  auto other = h.Worker("POST", Path(task, "placed"),
+                        {{"lease_id", "nope"}, {"name", "validate.json"}, {"file", "out-0"}});
+  EXPECT_EQ(other.status, 409) << other.body;
+  {
+    std::ofstream(placed_dir / "out-0") << bytes;
+  }
+  auto ok = place("out-0", Sha256Hex(bytes));
+  ASSERT_EQ(ok.status, 200) << ok.body;
+  EXPECT_EQ(ok.json()["sha256"], Sha256Hex(bytes));
+  EXPECT_FALSE(std::filesystem::exists(placed_dir / "out-0"));  // moved to its staging name
+  auto done = h.Worker("POST", Path(task, "complete"),
+                       {{"lease_id", task["lease_id"]},
+                        {"outputs", {{{"name", "validate.json"},
+                                      {"sha256", Sha256Hex(bytes)},
+                                      {"size", bytes.size()}}}}});
+  ASSERT_EQ(done.status, 200) << done.body;
 }
 
 TEST(Scheduler, TestStagesNeedTheFlag) {

@@ -93,6 +93,12 @@ class BlobLayout {
                                 const std::string& lease, const std::string& name) const {
     return JobDir(job) / "staging" / task / (lease + "-" + Sha256Hex(name).substr(0, 32));
   }
+  // Where a worker that mounts the data directory (citymesh-worker --shared-data) writes the
+  // outputs of one lease before POST .../placed moves them to their staging names.
+  std::filesystem::path PlacedDir(const std::string& job, const std::string& task,
+                                  const std::string& lease) const {
+    return JobDir(job) / "staging" / task / (lease + ".placed");
+  }
   std::filesystem::path TmpDir() const { return root_ / "tmp"; }
 
  private:

@@ -38,16 +38,13 @@ void Check(sqlite3* db, int rc, std::string_view what) {
 constexpr int kBusyTimeoutMs = 5000;
 constexpr int kMaxBusyRetries = 50;
 // Reader connections kept open between reads. Each costs two descriptors (the database and its
-// WAL); a burst of concurrent reads opens more, and those extra ones are closed again when
-// released, so a load spike does not leave the pool (and the process's descriptor count) at its
-// high-water mark.
-//
-// The pool is filled when the store opens, with one more than the server's threads that read at
-// once in practice (two I/O threads, the validator, the lease reaper), so a steady server neither
-// opens nor closes readers and its descriptor count stays flat. (SQLite keeps a closed
-// connection's database descriptor open while other connections hold locks on the file, so
-// closing is not free either.)
-constexpr size_t kMaxIdleReaders = 4;
+// WAL). The pool is filled when the store opens, with as many readers as the server has threads
+// that read at once (two I/O threads, four blocking-pool threads, the validator, the lease
+// reaper), so a steady server neither opens nor closes readers and its descriptor count stays
+// flat; a burst beyond that opens extra readers, which are closed again when released. (SQLite
+// keeps a closed connection's database descriptor open while other connections hold locks on
+// the file, so closing is not free either.)
+constexpr size_t kMaxIdleReaders = Store::kReaderPoolSize;
 }  // namespace
 
 Stmt::~Stmt() {

@@ -126,6 +126,8 @@ class Store {
   const std::string& path() const { return path_; }
   // Counts the retries Write/Read needed because of SQLITE_BUSY (exposed for tests and metrics).
   int64_t busy_retries() const { return busy_retries_; }
+  // Reader connections opened with the store and kept between reads (db.cc says why this many).
+  static constexpr size_t kReaderPoolSize = 8;
   // Reader connections open and idle in the pool (bounded; exposed for tests).
   size_t idle_readers() const;
 

@@ -73,8 +73,8 @@ TEST(Store, WriteRollsBackUnlessOk) {
 TEST(Store, ReaderPoolShrinksBackAfterABurst) {
   fs::path dir = TempDir("readers");
   auto store = *Store::Open((dir / "db").string());
-  EXPECT_EQ(store->idle_readers(), 4u);
-  constexpr int kConcurrent = 6;
+  EXPECT_EQ(store->idle_readers(), Store::kReaderPoolSize);
+  constexpr int kConcurrent = static_cast<int>(Store::kReaderPoolSize) + 3;
   std::atomic<int> inside{0};
   std::vector<std::thread> readers;
   for (int i = 0; i < kConcurrent; ++i) {
@@ -91,7 +91,7 @@ TEST(Store, ReaderPoolShrinksBackAfterABurst) {
   for (auto& t : readers) t.join();
   EXPECT_EQ(inside.load(), kConcurrent);
   // Filled on open, back to the same size after the burst.
-  EXPECT_EQ(store->idle_readers(), 4u);
+  EXPECT_EQ(store->idle_readers(), Store::kReaderPoolSize);
   // The pooled connections still work.
   EXPECT_TRUE(store->Read([](Conn& c) {
     c.Prepare("SELECT 1").Step();

@@ -39,6 +39,12 @@ if(TARGET citymesh_dense_cloud)
   add_citymesh_fuzzer(ply SOURCES ${PROJECT_SOURCE_DIR}/worker/evaluate/reference_cloud.cc
     DEPS citymesh_dense_cloud)
 endif()
-if(TARGET citymesh_sfm_adjust)
-  add_citymesh_fuzzer(colmap DEPS citymesh_sfm_adjust)
+if(TARGET citymesh_sfm_model)
+  # The reader and the model it fills are compiled in rather than linking citymesh_sfm_adjust,
+  # whose bundle adjustment brings Ceres: the instrumented trees (build-fuzz/, build-asan/) then
+  # build two small files instead of every Ceres-templated one.
+  add_citymesh_fuzzer(colmap
+    SOURCES ${PROJECT_SOURCE_DIR}/worker/sfm/adjust/colmap_model.cc
+            ${PROJECT_SOURCE_DIR}/worker/sfm/adjust/reconstruction.cc
+    DEPS citymesh_sfm_model)
 endif()

@@ -47,7 +47,8 @@ absl::StatusOr<Task> TaskFromJson(const nlohmann::json& json) {
         GetString(json, "lease_expires", false, task.lease_expires),
         GetNumber(json, "index", task.index), GetNumber(json, "count", task.count),
         GetNumber(json, "attempt", task.attempt),
-        GetNumber(json, "heartbeat_interval_s", task.heartbeat_interval_s)}) {
+        GetNumber(json, "heartbeat_interval_s", task.heartbeat_interval_s),
+        GetString(json, "placed_dir", false, task.placed_dir)}) {
     if (!s.ok()) return s;
   }
   if (!(task.heartbeat_interval_s > 0)) {
@@ -66,7 +67,8 @@ absl::StatusOr<Task> TaskFromJson(const nlohmann::json& json) {
       TaskInput input;
       for (absl::Status s :
            {GetString(item, "name", true, input.name), GetString(item, "href", true, input.href),
-            GetString(item, "sha256", false, input.sha256), GetNumber(item, "size", input.size)}) {
+            GetString(item, "sha256", false, input.sha256), GetNumber(item, "size", input.size),
+            GetString(item, "path", false, input.path)}) {
         if (!s.ok()) {
           return absl::InvalidArgumentError(absl::StrCat("task: /", where, ": ", s.message()));
         }
@@ -83,6 +85,7 @@ nlohmann::json ToJson(const Task& task) {
     nlohmann::json item = {{"name", input.name}, {"href", input.href}};
     item["sha256"] = input.sha256.empty() ? nlohmann::json(nullptr) : nlohmann::json(input.sha256);
     item["size"] = input.size < 0 ? nlohmann::json(nullptr) : nlohmann::json(input.size);
+    if (!input.path.empty()) item["path"] = input.path;
     inputs.push_back(std::move(item));
   }
   return {{"id", task.id},
@@ -95,7 +98,8 @@ nlohmann::json ToJson(const Task& task) {
           {"lease_expires", task.lease_expires},
           {"heartbeat_interval_s", task.heartbeat_interval_s},
           {"options", task.options},
-          {"inputs", std::move(inputs)}};
+          {"inputs", std::move(inputs)},
+          {"placed_dir", task.placed_dir}};
 }
 
 }  // namespace citymesh::core

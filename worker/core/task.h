@@ -15,6 +15,9 @@ struct TaskInput {
   std::string href;    // server path to GET with X-Lease-Id
   std::string sha256;  // lower-case hex; empty when the server did not give one
   int64_t size = -1;   // bytes; -1 when unknown
+  // Relative to the server's data directory: where a worker that mounts it (--shared-data) reads
+  // the input in place. Empty when the server did not say.
+  std::string path;
 };
 
 struct Task {
@@ -29,6 +32,9 @@ struct Task {
   double heartbeat_interval_s = 10.0;
   nlohmann::json options = nlohmann::json::object();  // the job's options
   std::vector<TaskInput> inputs;
+  // Relative to the server's data directory: where a worker that mounts it writes its outputs
+  // before POST .../placed. Empty when the server did not say.
+  std::string placed_dir;
 };
 
 // Checks required fields and their types; the message names the field.

@@ -138,6 +138,53 @@ TaskOutcome TaskExecutor::ReportFailure(const core::Task& task, std::string_view
   return TaskOutcome::kFailed;
 }
 
+std::optional<fs::path> TaskExecutor::SharedInput(const core::TaskInput& input) const {
+  if (!options_.shared_data_dir || input.path.empty()) return std::nullopt;
+  if (!core::CheckSafeRelativeName(input.path).ok()) return std::nullopt;
+  fs::path in_place = *options_.shared_data_dir / input.path;
+  std::error_code error;
+  // A regular file of the announced size; a stale or foreign mount shows something else, and
+  // the input is then downloaded (and verified) instead.
+  if (!fs::is_regular_file(fs::symlink_status(in_place, error))) return std::nullopt;
+  if (input.size >= 0 && fs::file_size(in_place, error) != static_cast<uintmax_t>(input.size)) {
+    return std::nullopt;
+  }
+  return error ? std::nullopt : std::optional<fs::path>(in_place);
+}
+
+absl::Status TaskExecutor::PlaceOutput(const core::Task& task, const OutputFile& output,
+                                       const fs::path& path, size_t index) {
+  if (!options_.shared_data_dir) return absl::UnavailableError("no shared data directory");
+  if (task.placed_dir.empty() || !core::CheckSafeRelativeName(task.placed_dir).ok()) {
+    return absl::UnavailableError("the server gave no placed_dir");
+  }
+  const fs::path folder = *options_.shared_data_dir / task.placed_dir;
+  const fs::path placed = folder / absl::StrCat("output-", index);
+  std::error_code error;
+  fs::create_directories(folder, error);
+  // A hard link when scratch and data directory share a file system, else a copy.
+  fs::remove(placed, error);
+  fs::create_hard_link(path, placed, error);
+  if (error) {
+    error.clear();
+    fs::copy_file(path, placed, fs::copy_options::overwrite_existing, error);
+  }
+  if (error) {
+    LogEvent(spdlog::level::warn, "cannot write into the shared data directory; uploading",
+             {{"task", task.id}, {"path", placed.string()}, {"error", error.message()}});
+    return absl::UnavailableError(error.message());
+  }
+  absl::Status status = WithRetries("placed", [&] {
+    return api_.Place(task, output, placed.filename().string());
+  });
+  if (!status.ok() && status.code() != absl::StatusCode::kAborted) {
+    LogEvent(spdlog::level::warn, "placed output refused; uploading",
+             {{"task", task.id}, {"output", output.name}, {"error", MessageOf(status)}});
+    fs::remove(placed, error);
+  }
+  return status;
+}
+
 TaskOutcome TaskExecutor::Run(const core::Task& task) {
   const Clock::time_point started = Clock::now();
   LogEvent(spdlog::level::info, "task leased",
@@ -195,7 +242,9 @@ TaskOutcome TaskExecutor::Run(const core::Task& task) {
     return *answer;
   };
 
-  // 1. Inputs, each verified against its sha256.
+  // 1. Inputs: read in place from the shared data directory, or downloaded and verified against
+  // their sha256.
+  int inputs_in_place = 0;
   for (size_t i = 0; i < task.inputs.size(); ++i) {
     const core::TaskInput& input = task.inputs[i];
     if (Abandoning()) return ReportFailure(task, "worker shutting down", true);
@@ -203,6 +252,13 @@ TaskOutcome TaskExecutor::Run(const core::Task& task) {
     if (!path.ok()) return ReportFailure(task, MessageOf(path.status()), false);
     std::error_code error;
     fs::create_directories(path->parent_path(), error);
+    if (std::optional<fs::path> shared = SharedInput(input)) {
+      fs::create_symlink(*shared, *path, error);
+      if (!error) {
+        ++inputs_in_place;
+        continue;
+      }
+    }
     absl::Status status;
     for (int attempt = 1; attempt <= 2; ++attempt) {
       core::TaskInput request = input;
@@ -228,6 +284,10 @@ TaskOutcome TaskExecutor::Run(const core::Task& task) {
       if (answer.lease_lost) return TaskOutcome::kLeaseLost;
       if (answer.cancel) return TaskOutcome::kCancelled;
     }
+  }
+  if (inputs_in_place > 0) {
+    LogEvent(spdlog::level::info, "inputs read in place",
+             {{"task", task.id}, {"in_place", inputs_in_place}, {"inputs", task.inputs.size()}});
   }
   if (absl::Status s = dir->WriteTask(task); !s.ok())
     return ReportFailure(task, MessageOf(s), true);
@@ -339,7 +399,10 @@ TaskOutcome TaskExecutor::Run(const core::Task& task) {
     absl::StatusOr<std::string> sha = api::Sha256File(path);
     if (!sha.ok()) return ReportFailure(task, MessageOf(sha.status()), true);
     OutputFile output{name, *sha, static_cast<int64_t>(fs::file_size(path))};
-    absl::Status status = WithRetries("upload", [&] { return api_.Upload(task, output, path); });
+    absl::Status status = PlaceOutput(task, output, path, outputs.size());
+    if (!status.ok() && status.code() != absl::StatusCode::kAborted) {
+      status = WithRetries("upload", [&] { return api_.Upload(task, output, path); });
+    }
     if (status.code() == absl::StatusCode::kAborted) return TaskOutcome::kLeaseLost;
     if (!status.ok()) return ReportFailure(task, MessageOf(status), true);
     outputs.push_back(std::move(output));

@@ -24,6 +24,10 @@ struct ExecutorOptions {
   std::optional<uint64_t> memory_limit_bytes;  // RLIMIT_AS of each stage process
   bool enable_test_stages = false;             // passed on to stage-exec
   bool keep_task_dirs = false;                 // for debugging: leave the scratch directory
+  // Shared storage (issue [J] item 4): the server's data directory as this host mounts it (NFS,
+  // Lustre). Inputs are then read in place and outputs written into it, not streamed over HTTP;
+  // anything the mount does not show (another server, a stale mount) falls back to HTTP.
+  std::optional<std::filesystem::path> shared_data_dir;
   // How often uploads, complete and fail are tried when the server is unreachable or answers 5xx
   // (a restarting server), with doubling delays from retry_delay.
   int report_attempts = 10;
@@ -64,6 +68,12 @@ class TaskExecutor {
   TaskOutcome Run(const core::Task& task);
 
  private:
+  // The input's file in the shared data directory, when it is there as announced.
+  std::optional<std::filesystem::path> SharedInput(const core::TaskInput& input) const;
+  // Writes the output into the lease's placed_dir and has the server record it; any error but
+  // Aborted (lease lost) means: upload it over HTTP instead.
+  absl::Status PlaceOutput(const core::Task& task, const OutputFile& output,
+                           const std::filesystem::path& path, size_t index);
   bool Abandoning() const { return abandon_ != nullptr && abandon_->load(); }
   // Retries `call` on transient errors; returns its last status.
   template <typename Call>

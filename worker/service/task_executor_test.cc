@@ -64,6 +64,18 @@ class FakeWorkerApi : public WorkerApi {
     uploaded[output.name] = *bytes;
     return absl::OkStatus();
   }
+  // Shared storage: reads the placed file where the executor wrote it, as the server would.
+  absl::Status Place(const core::Task& task, const OutputFile& output,
+                     const std::string& file) override {
+    ++place_calls;
+    if (refuse_place) return absl::FailedPreconditionError("422 output-missing");
+    absl::StatusOr<std::string> bytes =
+        core::ReadFileToString(shared_root / task.placed_dir / file);
+    if (!bytes.ok()) return bytes.status();
+    if (api::Sha256Hex(*bytes) != output.sha256) return absl::InternalError("sha mismatch");
+    placed[output.name] = *bytes;
+    return absl::OkStatus();
+  }
   absl::Status Complete(const core::Task&, const nlohmann::json& s,
                         const std::vector<OutputFile>& outputs) override {
     completed = true;
@@ -85,6 +97,10 @@ class FakeWorkerApi : public WorkerApi {
   std::vector<double> progress;
   std::vector<std::string> log;
   std::map<std::string, std::string> uploaded;
+  fs::path shared_root;
+  bool refuse_place = false;
+  int place_calls = 0;
+  std::map<std::string, std::string> placed;
   bool completed = false, failed = false, fail_retryable = false;
   std::string fail_message;
   nlohmann::json summary;
@@ -124,7 +140,7 @@ class TaskExecutorTest : public ::testing::Test {
     std::string href = "/v1/worker/tasks/task-1/inputs/" + name;
     api_.inputs[href] = bytes;
     task_.inputs.push_back(
-        {name, href, with_sha ? api::Sha256Hex(bytes) : "", static_cast<int64_t>(bytes.size())});
+        {name, href, with_sha ? api::Sha256Hex(bytes) : "", static_cast<int64_t>(bytes.size()), ""});
   }
   TaskOutcome Run() {
     TaskExecutor executor(api_, options_, &abandon_);
@@ -151,6 +167,53 @@ TEST_F(TaskExecutorTest, RunsStageUploadsOutputsAndCompletes) {
   ASSERT_GE(api_.progress.size(), 3u);
   EXPECT_GT(*std::max_element(api_.progress.begin(), api_.progress.end()), 0.3);
   EXPECT_TRUE(ScratchIsEmpty());
+}
+
+// A worker that mounts the server's data directory (--shared-data) reads the inputs where they
+// are and writes the outputs into the lease's placed_dir: nothing is downloaded or uploaded.
+TEST_F(TaskExecutorTest, SharedDataDirectoryIsReadAndWrittenInPlace) {
+  const fs::path shared = options_.scratch_dir.string() + "-data";
+  fs::remove_all(shared);
+  fs::create_directories(shared / "datasets/d1/files");
+  ASSERT_TRUE(core::WriteFileAtomically(shared / "datasets/d1/files/block.json", "{}").ok());
+  options_.shared_data_dir = shared;
+  api_.shared_root = shared;
+  api_.inputs.clear();  // a download would fail
+  task_.inputs[0].path = "datasets/d1/files/block.json";
+  task_.placed_dir = "jobs/job-1/staging/task-1/lease-1.placed";
+  task_.options = {{"testing", {{"seconds", 0.2}}}};
+  EXPECT_EQ(Run(), TaskOutcome::kCompleted) << api_.fail_message;
+  EXPECT_TRUE(api_.uploaded.empty());
+  ASSERT_EQ(api_.placed.count("testing/sleep-0.json"), 1u);
+  EXPECT_EQ(api_.completed_outputs.size(), 1u);
+  // The input is still there, untouched, and the scratch space is clean.
+  EXPECT_TRUE(fs::is_regular_file(shared / "datasets/d1/files/block.json"));
+  EXPECT_TRUE(ScratchIsEmpty());
+  fs::remove_all(shared);
+}
+
+// What the mount does not show as announced (missing file, other size, unsafe path) is
+// downloaded; an output the server will not take from the mount is uploaded.
+TEST_F(TaskExecutorTest, SharedDataDirectoryFallsBackToHttp) {
+  const fs::path shared = options_.scratch_dir.string() + "-data";
+  fs::remove_all(shared);
+  fs::create_directories(shared / "datasets/d1/files");
+  ASSERT_TRUE(core::WriteFileAtomically(shared / "datasets/d1/files/block.json", "{ }").ok());
+  options_.shared_data_dir = shared;
+  api_.shared_root = shared;
+  api_.refuse_place = true;
+  task_.inputs[0].path = "datasets/d1/files/block.json";  // 3 bytes there, 2 announced
+  AddInput("dataset/other.json", "[]");
+  task_.inputs[1].path = "../outside.json";
+  task_.placed_dir = "jobs/job-1/staging/task-1/lease-1.placed";
+  task_.options = {{"testing", {{"seconds", 0.2}}}};
+  EXPECT_EQ(Run(), TaskOutcome::kCompleted) << api_.fail_message;
+  EXPECT_GE(api_.place_calls, 1);
+  EXPECT_TRUE(api_.placed.empty());
+  EXPECT_EQ(api_.uploaded.count("testing/sleep-0.json"), 1u);
+  // The refused copy does not stay in the shared directory.
+  EXPECT_TRUE(fs::is_empty(shared / task_.placed_dir));
+  fs::remove_all(shared);
 }
 
 TEST_F(TaskExecutorTest, HeartbeatFailuresDoNotStopTheStage) {

@@ -107,6 +107,18 @@ absl::Status HttpWorkerApi::Upload(const core::Task& task, const OutputFile& out
   return StatusOfAnswer(absl::StrCat("upload ", output.name), *response);
 }
 
+absl::Status HttpWorkerApi::Place(const core::Task& task, const OutputFile& output,
+                                  const std::string& file) {
+  absl::StatusOr<api::HttpResponse> response =
+      PostJson(TaskTarget(task, "placed"), {{"lease_id", task.lease_id},
+                                            {"name", output.name},
+                                            {"file", file},
+                                            {"sha256", output.sha256},
+                                            {"size", output.size}});
+  if (!response.ok()) return response.status();
+  return StatusOfAnswer(absl::StrCat("placed ", output.name), *response);
+}
+
 absl::Status HttpWorkerApi::Complete(const core::Task& task, const nlohmann::json& summary,
                                      const std::vector<OutputFile>& outputs) {
   nlohmann::json listed = nlohmann::json::array();

@@ -55,6 +55,10 @@ class WorkerApi {
                                 const std::filesystem::path& destination) = 0;
   virtual absl::Status Upload(const core::Task& task, const OutputFile& output,
                               const std::filesystem::path& source) = 0;
+  // Shared storage: the output was written as `file` in the task's placed_dir (under the data
+  // directory the worker mounts); the server hashes and records it as if it had been uploaded.
+  virtual absl::Status Place(const core::Task& task, const OutputFile& output,
+                             const std::string& file) = 0;
   virtual absl::Status Complete(const core::Task& task, const nlohmann::json& summary,
                                 const std::vector<OutputFile>& outputs) = 0;
   virtual absl::Status Fail(const core::Task& task, std::string_view message, bool retryable) = 0;
@@ -75,6 +79,8 @@ class HttpWorkerApi final : public WorkerApi {
                         const std::filesystem::path& destination) override;
   absl::Status Upload(const core::Task& task, const OutputFile& output,
                       const std::filesystem::path& source) override;
+  absl::Status Place(const core::Task& task, const OutputFile& output,
+                     const std::string& file) override;
   absl::Status Complete(const core::Task& task, const nlohmann::json& summary,
                         const std::vector<OutputFile>& outputs) override;
   absl::Status Fail(const core::Task& task, std::string_view message, bool retryable) override;
