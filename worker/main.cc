@@ -59,6 +59,12 @@ int main(int argc, char** argv) {
                  "on SIGTERM, let running tasks finish for this long before abandoning them")
       ->check(CLI::Range(0.0, 3600.0));
   app.add_flag("--keep-task-dirs", keep_task_dirs, "leave task directories (debugging)");
+  int stage_nice = 10;
+  app.add_option("--stage-nice", stage_nice,
+                 "niceness added to each stage process, so a server or other interactive work "
+                 "on this host keeps its CPU share (0 = none)")
+      ->check(CLI::Range(0, 19))
+      ->capture_default_str();
   std::string shared_data;
   app.add_option("--shared-data", shared_data,
                  "the server's data directory as mounted here (NFS, Lustre): read inputs and "
@@ -154,6 +160,7 @@ int main(int argc, char** argv) {
   if (memory_limit > 0) executor_options.memory_limit_bytes = memory_limit;
   executor_options.enable_test_stages = enable_test_stages;
   executor_options.keep_task_dirs = keep_task_dirs;
+  executor_options.stage_nice = stage_nice;
   if (!shared_data.empty()) executor_options.shared_data_dir = fs::absolute(shared_data);
 
   std::atomic<int> completed{0}, leased{0};

@@ -145,13 +145,16 @@ def main():
     parser.add_argument("--pollers", type=int, default=500)
     parser.add_argument("--uploaders", type=int, default=4)
     parser.add_argument("--workers", type=int, default=4)
+    parser.add_argument("--io-threads", type=int, default=0,
+                        help="the server's io_threads (config); 0 = its default (one per core)")
     parser.add_argument("--check", action="store_true",
                         help="exit 1 when 5xx, fd growth or failed jobs/uploads are seen")
     args = parser.parse_args()
 
     work = tempfile.mkdtemp(prefix="citymesh-soak-")
     os.makedirs(os.path.join(work, "data"))
-    server = Server(data_dir=os.path.join(work, "data")).start()
+    server = Server(data_dir=os.path.join(work, "data"),
+                    config={"io_threads": args.io_threads} if args.io_threads else None).start()
     workers, threads = [], []
     stop = threading.Event()
     counts = Counter()
@@ -237,6 +240,7 @@ def main():
         growth = (rss_end - rss_warm) / rss_warm if rss_warm else None
         result = {
             "bench": "soak", "seconds": args.seconds, "pollers": args.pollers,
+            "io_threads": args.io_threads or os.cpu_count(),
             "uploaders": args.uploaders, "workers": args.workers,
             "server_5xx": fives, "client_5xx": counts.values.get("client_5xx", 0),
             "poll_non_2xx": int(non2xx.group(1)) if non2xx else 0,

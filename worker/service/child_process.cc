@@ -76,6 +76,7 @@ absl::StatusOr<std::unique_ptr<ChildProcess>> ChildProcess::Start(const ChildSpe
     ::sigprocmask(SIG_SETMASK, &none, nullptr);
     ::signal(SIGPIPE, SIG_DFL);
     if (spec.memory_limit_bytes) ::setrlimit(RLIMIT_AS, &limit);
+    if (spec.nice > 0) [[maybe_unused]] int ignored = ::nice(spec.nice);
     ::dup2(out_pipe[1], STDOUT_FILENO);  // dup2 clears O_CLOEXEC on the new descriptor
     ::dup2(err_pipe[1], STDERR_FILENO);
     int devnull = ::open("/dev/null", O_RDONLY);

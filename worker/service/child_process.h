@@ -20,6 +20,9 @@ namespace citymesh::service {
 struct ChildSpec {
   std::vector<std::string> argv;               // argv[0] is the executable path
   std::optional<uint64_t> memory_limit_bytes;  // RLIMIT_AS of the child
+  // Added to the child's niceness: stages are batch work and yield the CPU to a server or an
+  // interactive process on the same host.
+  int nice = 0;
 };
 
 struct ChildExit {

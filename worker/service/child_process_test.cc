@@ -2,6 +2,7 @@
 
 #include <signal.h>
 
+#include <algorithm>
 #include <chrono>
 #include <string>
 #include <vector>
@@ -83,6 +84,16 @@ TEST(ChildProcess, KillGroupTakesGrandchildrenToo) {
   ChildExit exit = (*child)->Wait();
   EXPECT_TRUE(exit.signaled);
   EXPECT_EQ(exit.signal, SIGKILL);
+}
+
+TEST(ChildProcess, RunsAtTheAddedNiceness) {
+  Collected base = RunToEnd(Shell("nice"));
+  ChildSpec spec = Shell("nice");
+  spec.nice = 7;
+  Collected niced = RunToEnd(spec);
+  ASSERT_EQ(base.out.size(), 1u);
+  ASSERT_EQ(niced.out.size(), 1u);
+  EXPECT_EQ(std::stoi(niced.out[0]), std::min(19, std::stoi(base.out[0]) + 7));
 }
 
 TEST(ChildProcess, MissingExecutableIsAnError) {

@@ -302,6 +302,7 @@ TaskOutcome TaskExecutor::Run(const core::Task& task) {
                root.string()};
   if (options_.enable_test_stages) spec.argv.push_back("--enable-test-stages");
   spec.memory_limit_bytes = options_.memory_limit_bytes;
+  spec.nice = options_.stage_nice;
   absl::StatusOr<std::unique_ptr<ChildProcess>> child = ChildProcess::Start(spec);
   if (!child.ok()) return ReportFailure(task, MessageOf(child.status()), true);
 

@@ -22,6 +22,9 @@ struct ExecutorOptions {
   // The citymesh-worker binary that runs `stage-exec` (normally /proc/self/exe).
   std::filesystem::path stage_executable = "/proc/self/exe";
   std::optional<uint64_t> memory_limit_bytes;  // RLIMIT_AS of each stage process
+  // Niceness added to each stage process, so a server (or anything interactive) on the same
+  // host keeps its CPU share while stages run; 0 keeps the worker's own.
+  int stage_nice = 10;
   bool enable_test_stages = false;             // passed on to stage-exec
   bool keep_task_dirs = false;                 // for debugging: leave the scratch directory
   // Shared storage (issue [J] item 4): the server's data directory as this host mounts it (NFS,

@@ -30,6 +30,24 @@ Eigen::Vector3d ModelOrigin(const std::filesystem::path& model_dir) {
 
 }  // namespace
 
+// What select, equalize and mask all start from: the task's block and the sfm stage's model.
+struct BlockAndModel {
+  api::Block block;
+  preprocess::Model model;
+};
+
+std::filesystem::path SfmModelDir(const core::StageContext& context) {
+  return context.dir.inputs_dir() / "artifacts" / "sfm";
+}
+
+absl::StatusOr<BlockAndModel> ReadBlockAndModel(const core::StageContext& context) {
+  absl::StatusOr<api::Block> block = ReadTaskBlock(context.dir);
+  if (!block.ok()) return block.status();
+  absl::StatusOr<preprocess::Model> model = preprocess::ReadModel(*block, SfmModelDir(context));
+  if (!model.ok()) return model.status();
+  return BlockAndModel{std::move(*block), std::move(*model)};
+}
+
 absl::StatusOr<nlohmann::json> RunSelectStage(const core::StageContext& context) {
   preprocess::SelectOptions options;
   absl::Status read =
@@ -53,15 +71,12 @@ absl::StatusOr<nlohmann::json> RunSelectStage(const core::StageContext& context)
           .Finish();
   if (!read.ok()) return read;
   if (absl::Status s = options.Check(); !s.ok()) return absl::InvalidArgumentError(s.message());
-  absl::StatusOr<api::Block> block = ReadTaskBlock(context.dir);
-  if (!block.ok()) return block.status();
-  const std::filesystem::path model_dir = context.dir.inputs_dir() / "artifacts" / "sfm";
-  absl::StatusOr<preprocess::Model> model = preprocess::ReadModel(*block, model_dir);
-  if (!model.ok()) return model.status();
+  absl::StatusOr<BlockAndModel> input = ReadBlockAndModel(context);
+  if (!input.ok()) return input.status();
   absl::StatusOr<preprocess::SelectSummary> summary =
-      preprocess::RunSelect(options, *model, context.progress);
+      preprocess::RunSelect(options, input->model, context.progress);
   if (!summary.ok()) return summary.status();
-  nlohmann::json selection = summary->ToJson(ModelOrigin(model_dir));
+  nlohmann::json selection = summary->ToJson(ModelOrigin(SfmModelDir(context)));
   absl::StatusOr<std::filesystem::path> out = context.dir.OutputPath("select/selection.json");
   if (!out.ok()) return out.status();
   if (absl::Status s = core::WriteFileAtomically(*out, selection.dump(1)); !s.ok()) return s;
@@ -83,14 +98,12 @@ absl::StatusOr<nlohmann::json> RunEqualizeStage(const core::StageContext& contex
                           .Finish();
   if (!read.ok()) return read;
   if (absl::Status s = options.Check(); !s.ok()) return absl::InvalidArgumentError(s.message());
-  absl::StatusOr<api::Block> block = ReadTaskBlock(context.dir);
-  if (!block.ok()) return block.status();
-  absl::StatusOr<preprocess::Model> model =
-      preprocess::ReadModel(*block, context.dir.inputs_dir() / "artifacts" / "sfm");
-  if (!model.ok()) return model.status();
+  absl::StatusOr<BlockAndModel> input = ReadBlockAndModel(context);
+  if (!input.ok()) return input.status();
   std::map<std::string, preprocess::ColourLut> luts;
-  absl::StatusOr<preprocess::EqualizeSummary> summary = preprocess::RunEqualize(
-      options, *block, context.dir.inputs_dir() / "dataset", *model, &luts, context.progress);
+  absl::StatusOr<preprocess::EqualizeSummary> summary =
+      preprocess::RunEqualize(options, input->block, context.dir.inputs_dir() / "dataset",
+                              input->model, &luts, context.progress);
   if (!summary.ok()) return summary.status();
   if (!luts.empty()) {
     absl::StatusOr<std::filesystem::path> out = context.dir.OutputPath("equalize/luts.json");
@@ -116,14 +129,11 @@ absl::StatusOr<nlohmann::json> RunMaskStage(const core::StageContext& context) {
                           .Finish();
   if (!read.ok()) return read;
   if (absl::Status s = options.Check(); !s.ok()) return absl::InvalidArgumentError(s.message());
-  absl::StatusOr<api::Block> block = ReadTaskBlock(context.dir);
-  if (!block.ok()) return block.status();
-  absl::StatusOr<preprocess::Model> model =
-      preprocess::ReadModel(*block, context.dir.inputs_dir() / "artifacts" / "sfm");
-  if (!model.ok()) return model.status();
+  absl::StatusOr<BlockAndModel> input = ReadBlockAndModel(context);
+  if (!input.ok()) return input.status();
   absl::StatusOr<preprocess::MaskSummary> summary =
-      preprocess::RunMask(options, *block, context.dir.inputs_dir() / "dataset", *model,
-                          context.dir.outputs_dir(), context.progress);
+      preprocess::RunMask(options, input->block, context.dir.inputs_dir() / "dataset",
+                          input->model, context.dir.outputs_dir(), context.progress);
   if (!summary.ok()) return summary.status();
   return WriteSummaryArtifact(context.dir, "mask.json", summary->ToJson());
 }
