@@ -40,23 +40,18 @@ clean:
 	rm -rf $(BUILD_DIR)
 
 # The unit tests of the modules that take user data (manifests, HTTP requests, uploads and
-# archives, the store, PLY / COLMAP / feature files) and the fuzz corpus replays (tests/fuzz/),
-# built with AddressSanitizer + UndefinedBehaviorSanitizer in their own tree; any report fails.
-# Not the cross-process and end-to-end tests (integration/, e2e/, server/binary): they run the
-# whole pipeline, minutes already, several times that under ASan. Not the image and geometry
-# stages either (sfm matching, dense, mesh, texture): their inputs are our own stages' outputs,
-# and building OpenCV/PCL/CGAL/Ceres-heavy code again with ASan would double CI's compile time
-# (so the COLMAP reader, in the Ceres-linked citymesh_sfm_adjust, is replayed and fuzzed in
-# build/ and build-fuzz/ but not here).
+# archives, the store and scheduler, PLY / COLMAP / feature files) and the fuzz corpus replays
+# (tests/fuzz/), built with AddressSanitizer + UndefinedBehaviorSanitizer in their own tree; any
+# report (a leak included) fails. Not the cross-process and end-to-end tests (integration/, e2e/,
+# server/binary): they run the whole pipeline, minutes already, several times that under ASan.
+# Not the image and geometry stages either (sfm matching, dense, mesh, texture): their inputs are
+# our own stages' outputs, and building OpenCV/PCL/CGAL/Ceres-heavy code again with ASan would
+# double CI's compile time (the COLMAP fuzz target compiles only the reader, without Ceres).
 ASAN_BUILD_DIR ?= build-asan
-# Run under ASan so far: api/schemas and the replays. ASAN_MORE_UNIT_TESTS are the rest of the
-# user-data modules, to join ASAN_UNIT_TESTS once each has passed `make test-asan
-# ASAN_UNIT_TESTS="api/schemas $(ASAN_MORE_UNIT_TESTS)"` (not finished before the first commit).
-ASAN_UNIT_TESTS := api/schemas
-ASAN_MORE_UNIT_TESTS := api/block api/problem api/pipeline api/sha256 api/http_client \
+ASAN_UNIT_TESTS := api/schemas api/block api/problem api/pipeline api/sha256 api/http_client \
   server/store server/message server/scheduler server/router server/uploads server/archive \
   server/maintenance schema/migrations cli/upload_plan worker/core dense/cloud sfm/model
-ASAN_FUZZ_TARGETS := block http archive ply
+ASAN_FUZZ_TARGETS := block http archive ply colmap
 ASAN_TESTS := $(ASAN_UNIT_TESTS) $(addprefix fuzz/,$(ASAN_FUZZ_TARGETS))
 _asan_empty :=
 _asan_space := $(_asan_empty) $(_asan_empty)

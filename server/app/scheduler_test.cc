@@ -314,7 +314,8 @@ TEST(Scheduler, TestStagesNeedTheFlag) {
   // The default job has only the non-testing stages.
   auto job = h.Json("POST", "/processes/reconstruct/execution", {{"dataset", dataset}});
   ASSERT_EQ(job.status, 201);
-  for (const auto& stage : job.json()["stages"]) EXPECT_NE(stage["name"], "testing_sleep");
+  const nlohmann::json body = job.json();  // the loop must not iterate a destroyed temporary
+  for (const auto& stage : body["stages"]) EXPECT_NE(stage["name"], "testing_sleep");
 }
 
 TEST(Scheduler, TenantActiveJobQuotaAnswers429UntilAJobEnds) {

@@ -1,6 +1,7 @@
 #include <gtest/gtest.h>
 
 #include <fstream>
+#include <vector>
 
 #include "server/app/test_util.h"
 
@@ -105,7 +106,10 @@ TEST(Uploads, InterruptedBodyKeepsWhatArrivedAndStartupTrustsTheFile) {
   auto again = h.app().OpenSink(head);
   ASSERT_NE(again.sink, nullptr);
   ASSERT_TRUE(again.sink->Write(a.data() + 3000, 2000).ok());
-  again.sink.release();  // leaked on purpose: no Finish, no Abort, as after SIGKILL
+  // Abandoned on purpose: no Finish, no Abort, no destructor, as after SIGKILL. Kept reachable
+  // from a global so LeakSanitizer (make test-asan) does not count it as a leak.
+  static auto* killed_sinks = new std::vector<BodySink*>;
+  killed_sinks->push_back(again.sink.release());
   h.Reopen();
   EXPECT_EQ(h.Call("HEAD", head.target).header("Upload-Offset"), "5000");
   auto rest = h.Call("PUT", head.target, a.substr(5000),
