@@ -28,6 +28,31 @@ struct LoadedSchema {
   std::string load_error;  // non-empty when the embedded file is broken (a build defect)
 };
 
+// valijson (Debian 1.0) checks a "format" by calling asString() on the value whatever its type,
+// and that aborts the process for an array or a boolean: {"time": [1]} in a manifest would kill
+// the server (found by tests/fuzz block). Every "format" keyword is therefore moved under
+// {"if": {"type": "string"}, "then": {"format": ...}}, which applies it to strings only; the
+// "type" beside it still refuses everything else. A "format" whose value is not a string is a
+// property name (block.schema.json has a property called "format") and is left alone.
+void GuardFormats(nlohmann::json& schema) {
+  if (schema.is_array()) {
+    for (auto& item : schema) GuardFormats(item);
+    return;
+  }
+  if (!schema.is_object()) return;
+  for (auto& [key, value] : schema.items()) GuardFormats(value);
+  auto format = schema.find("format");
+  if (format == schema.end() || !format->is_string()) return;
+  nlohmann::json guarded = {{"if", {{"type", "string"}}}, {"then", {{"format", *format}}}};
+  schema.erase(format);
+  if (schema.contains("if") || schema.contains("then")) {
+    // Keep an existing condition: the guarded format joins it through allOf.
+    schema["allOf"].push_back(std::move(guarded));
+  } else {
+    schema.update(guarded);
+  }
+}
+
 // Parsed once, on first use, and read-only afterwards, so concurrent validations share it.
 const std::map<std::string, LoadedSchema, std::less<>>& Schemas() {
   static const auto* schemas = [] {
@@ -39,6 +64,7 @@ const std::map<std::string, LoadedSchema, std::less<>>& Schemas() {
       loaded.text = text;
       try {
         nlohmann::json doc = nlohmann::json::parse(text);
+        GuardFormats(doc);
         loaded.schema = std::make_unique<valijson::Schema>();
         valijson::SchemaParser parser(valijson::SchemaParser::kDraft7);
         valijson::adapters::NlohmannJsonAdapter adapter(doc);

@@ -70,6 +70,32 @@ TEST(SchemasTest, JobStatus) {
   EXPECT_EQ(FieldOf(ValidateAgainstSchema("job_status", bad)), "/created");
 }
 
+// valijson applies "format" to any value and aborts on an array or a boolean; the schemas are
+// loaded with every format guarded, so such a value is a 400 naming the field, not a crash
+// (found by the block fuzzer: {"time": [1]} in a manifest killed the server).
+TEST(SchemasTest, FormatOnANonStringIsAnErrorNotACrash) {
+  json status = json::parse(R"({
+    "jobID": "j1", "processID": "reconstruct", "dataset": "ds1", "type": "process",
+    "status": "running", "progress": 1, "message": "", "created": "2026-12-13T03:00:00Z",
+    "started": null, "finished": null, "updated": "2026-12-13T03:01:00Z",
+    "stages": [], "links": []})");
+  ASSERT_TRUE(ValidateAgainstSchema("job_status", status).ok())
+      << ValidateAgainstSchema("job_status", status);
+  for (const json& value : {json::array({1}), json(true), json::object(), json(7)}) {
+    json bad = status;
+    bad["started"] = value;
+    absl::Status refused = ValidateAgainstSchema("job_status", bad);
+    EXPECT_FALSE(refused.ok()) << value;
+    EXPECT_EQ(FieldOf(refused), "/started") << value << ": " << refused;
+  }
+  // The format itself still applies to strings.
+  json bad = status;
+  bad["started"] = "tomorrow";
+  absl::Status refused = ValidateAgainstSchema("job_status", bad);
+  EXPECT_EQ(FieldOf(refused), "/started");
+  EXPECT_THAT(refused.message(), HasSubstr("date-time"));
+}
+
 TEST(SchemasTest, Problem) {
   EXPECT_TRUE(
       ValidateAgainstSchema("problem", json::parse(R"({"type": "urn:citymesh:problem:not-found",

@@ -175,6 +175,9 @@ class BadInputTest(unittest.TestCase):
                 "/v1/datasets", body=json.dumps(self.manifest).replace(
                     "840000.0", "NaN", 1).encode(), headers={"Content-Type": "application/json"}),
              {400, 422}, None),
+            # valijson aborted the process on a "format" applied to an array (fuzzer finding).
+            ("capture time as an array", lambda: post_manifest(self.manifest_with(
+                set_(["images", 0, "time"], [1]))), {400}, "/images/0/time"),
             ("pose as a string", lambda: post_manifest(self.manifest_with(
                 set_(["images", 0, "center", 0], "NaN"))), {400, 422}, "/images/0/center"),
             ("rotation not orthonormal", lambda: post_manifest(self.manifest_with(
