@@ -956,7 +956,8 @@ absl::StatusOr<BlobRef> Scheduler::Input(const std::string& task, const std::str
 
 absl::StatusOr<std::filesystem::path> Scheduler::StagingPath(const std::string& task,
                                                              const std::string& lease_id,
-                                                             const std::string& name) {
+                                                             const std::string& name,
+                                                             std::string* job) {
   if (absl::Status safe = CheckSafeRelativePath(name); !safe.ok()) {
     return HttpError(400, "invalid-path", Cat("output name: ", safe.message()), name);
   }
@@ -966,6 +967,7 @@ absl::StatusOr<std::filesystem::path> Scheduler::StagingPath(const std::string& 
     if (!row.found) return HttpError(404, "not-found", Cat("no task '", task, "'"), "task");
     if (row.lease_id != lease_id || row.status != "running") return LeaseLost(task);
     path = layout_.Staging(row.job, task, lease_id, name);
+    if (job != nullptr) *job = row.job;
     return absl::OkStatus();
   });
   if (!read.ok()) return read;
@@ -1011,14 +1013,9 @@ absl::StatusOr<nlohmann::json> Scheduler::Place(const std::string& task,
       return HttpError(400, "invalid-sha256", "\"sha256\" must be 64 hex digits", "/sha256");
     }
   }
-  auto staged = StagingPath(task, *lease_id, *name);  // checks the name and the lease
-  if (!staged.ok()) return staged.status();
   std::string job;
-  absl::Status read = store_.Read([&](Conn& c) -> absl::Status {
-    job = LoadTask(c, task).job;
-    return absl::OkStatus();
-  });
-  if (!read.ok()) return read;
+  auto staged = StagingPath(task, *lease_id, *name, &job);  // checks the name and the lease
+  if (!staged.ok()) return staged.status();
   const std::filesystem::path placed = layout_.PlacedDir(job, task, *lease_id) / *file;
   std::error_code ec;
   const auto status = std::filesystem::symlink_status(placed, ec);

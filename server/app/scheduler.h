@@ -76,10 +76,12 @@ class Scheduler {
   absl::StatusOr<nlohmann::json> Heartbeat(const std::string& task, const nlohmann::json& body);
   absl::StatusOr<BlobRef> Input(const std::string& task, const std::string& lease_id,
                                 const std::string& name);
-  // Where an output upload is written; checks that the lease is current.
+  // Where an output upload is written; checks that the lease is current. `job`, when given,
+  // receives the task's job.
   absl::StatusOr<std::filesystem::path> StagingPath(const std::string& task,
                                                     const std::string& lease_id,
-                                                    const std::string& name);
+                                                    const std::string& name,
+                                                    std::string* job = nullptr);
   absl::Status RecordOutput(const std::string& task, const std::string& lease_id,
                             const std::string& name, const std::string& sha256, int64_t size,
                             const std::filesystem::path& staged);

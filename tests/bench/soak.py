@@ -30,7 +30,7 @@ import threading
 import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "integration"))
-from harness import Client, Server, Worker, make_block, upload_file  # noqa: E402
+from harness import Client, Server, Worker, committed_dataset, make_block  # noqa: E402
 
 
 def rss_kib(pid):
@@ -77,16 +77,7 @@ class Counter:
 
 def ready_dataset(client, n_images, seed):
     manifest, files = make_block(None, n_images=n_images, width=64, height=48, seed=seed)
-    created = client.post("/v1/datasets", body=manifest, record=False)
-    if created.status != 201:
-        raise RuntimeError(f"create dataset: {created}")
-    ds = created.json()["id"]
-    for rel, data in files.items():
-        upload_file(client, ds, rel, data, chunk=16 * 1024)
-    committed = client.post(f"/v1/datasets/{ds}/commit", record=False)
-    if committed.status != 200:
-        raise RuntimeError(f"commit: {committed}")
-    return ds
+    return committed_dataset(client, manifest, files, chunk=16 * 1024, record=False)
 
 
 def uploader(url, token, stop, counts, seed):

@@ -419,6 +419,21 @@ def make_block(root, n_images=48, width=320, height=240, seed=7, with_sha=True):
     return manifest, files
 
 
+def committed_dataset(client, manifest, files, chunk=64 * 1024, record=True):
+    """Creates a dataset from manifest, uploads files ({rel: bytes}) and commits it; returns its
+    id. Raises RuntimeError naming the step that the server refused."""
+    created = client.post("/v1/datasets", body=manifest, record=record)
+    if created.status != 201:
+        raise RuntimeError(f"create dataset: {created}")
+    ds = created.json()["id"]
+    for rel, data in files.items():
+        upload_file(client, ds, rel, data, chunk=chunk)
+    committed = client.post(f"/v1/datasets/{ds}/commit", record=record)
+    if committed.status != 200:
+        raise RuntimeError(f"commit: {committed}")
+    return ds
+
+
 def upload_file(client, dataset_id, rel, data, chunk=64 * 1024, resend_one=False):
     """Uploads data in Content-Range chunks, resuming from HEAD's Upload-Offset."""
     target = f"/v1/datasets/{dataset_id}/files/{quote_path(rel)}"

@@ -10,7 +10,7 @@ import shutil
 import tempfile
 import unittest
 
-from harness import Client, Server, Worker, make_block, upload_file, wait_job
+from harness import Client, Server, Worker, committed_dataset, make_block, wait_job
 
 STAGES = ["validate", "features", "match"]
 
@@ -76,12 +76,7 @@ class SharedStorageTest(unittest.TestCase):
     def test_shared_worker_matches_streaming_worker(self):
         manifest, files = make_block(os.path.join(self.tmp, "block"), n_images=5)
         c = Client(self.server.url, self.user)
-        r = c.post("/v1/datasets", body=manifest)
-        self.assertEqual(r.status, 201, r)
-        ds = r.json()["id"]
-        for rel, data in files.items():
-            upload_file(c, ds, rel, data)
-        self.assertEqual(c.post(f"/v1/datasets/{ds}/commit").status, 200)
+        ds = committed_dataset(c, manifest, files)
 
         streamed, streamed_puts, _ = self.run_job(c, ds, [])
         self.assertGreater(streamed_puts, 0, "the streaming worker uploads its outputs")

@@ -6,7 +6,7 @@ import shutil
 import tempfile
 import unittest
 
-from harness import Client, Server, Worker, make_block, quote_path, upload_file, wait_job
+from harness import Client, Server, Worker, committed_dataset, make_block, quote_path, wait_job
 
 
 class StageReuseTest(unittest.TestCase):
@@ -40,12 +40,7 @@ class StageReuseTest(unittest.TestCase):
     def test_second_job_reuses_features(self):
         manifest, files = make_block(os.path.join(self.tmp, "block"), n_images=6)
         c = Client(self.server.url, self.user)
-        r = c.post("/v1/datasets", body=manifest)
-        self.assertEqual(r.status, 201, r)
-        ds = r.json()["id"]
-        for rel, data in files.items():
-            upload_file(c, ds, rel, data)
-        self.assertEqual(c.post(f"/v1/datasets/{ds}/commit").status, 200)
+        ds = committed_dataset(c, manifest, files)
 
         first = self.run_job(c, ds, {})
         stage = {s["name"]: s for s in first["stages"]}["features"]
