@@ -1,12 +1,14 @@
 // web/console (issue 9, "Must show"): a real citymesh-server with two local worker processes;
-// Debian's headless Chromium (npm playwright-core) signs in to the console with a token,
-// uploads the simulator's tiny block folder through the folder picker (resumable chunked
-// uploads, per-file progress), starts a job, follows it to success over Server-Sent Events,
+// Debian's headless Chromium (npm playwright-core) signs in to the console with a token and
+// uploads the simulator's tiny block four ways: the folder dragged onto the drop zone, the folder
+// picker (resumable chunked uploads, per-file progress), a .tar.gz through the archive picker and
+// a .zip dropped. It starts a job on the last one, follows it to success over Server-Sent Events,
 // opens the three.js viewer (textured model.glb, camera centres by platform, the cmd.glb heat
-// map toggle), and checks on every page: no console errors, no request leaves the server's
-// origin (offline), axe-core finds no serious/critical violation, every control is reachable
-// with Tab. The job runs on the aerial images only, with a smaller feature and dense budget, so
-// that the whole pipeline (validate … evaluate) fits the CI budget; the whole block is uploaded.
+// map toggle), restarts the job from `export` (earlier stages reused) to success again, starts
+// and cancels a second job, and checks on every page: no console errors, no request leaves the
+// server's origin (offline), axe-core finds no serious/critical violation, every control is
+// reachable with Tab. The job runs on the aerial images only, with a smaller feature and dense
+// budget, so that the whole pipeline (validate … evaluate) fits the CI budget.
 //
 // Leaves the server's data directory (with the job) in CITYMESH_WEB_TEST_DIR/console for
 // web/cesium_cors, which loads that job's tileset from another origin.
@@ -18,8 +20,8 @@ import {execFileSync} from 'node:child_process';
 import fs from 'node:fs';
 import path from 'node:path';
 
-import {axeViolations, need, openBrowser, pixelStats, startServer, unreachableByKeyboard,
-        watchPage} from './harness.mjs';
+import {axeViolations, dropPaths, need, openBrowser, pixelStats, startServer,
+        unreachableByKeyboard, watchPage} from './harness.mjs';
 
 const BLOCK = path.join(process.env.CITYMESH_E2E_DIR, 'tiny7');
 const WORK = path.join(process.env.CITYMESH_WEB_TEST_DIR, 'console');
@@ -73,37 +75,56 @@ try {
   check(JSON.stringify(stored) === JSON.stringify({session: {'citymesh.token': token}, local: {}}),
         `only the user's own token is stored, in sessionStorage: ${JSON.stringify(Object.keys(stored.session))}`);
 
-  // Upload the block folder.
+  // Upload the block folder by dragging it onto the drop zone, as from a file manager.
   await page.click('nav >> text=Datasets');
   await page.waitForSelector('#drop-zone');
   await pageChecks('datasets');
-  const uploadStart = Date.now();
-  await page.setInputFiles('#folder', BLOCK);
-  await page.waitForSelector('text=is uploaded and committed', {timeout: 180000});
-  report.upload_seconds = (Date.now() - uploadStart) / 1000;
   const manifest = JSON.parse(fs.readFileSync(path.join(BLOCK, 'block.json'), 'utf8'));
-  const rows = await page.$$eval('.file', (nodes) => nodes.map((n) => ({
-    path: n.dataset.path, state: n.querySelector('span').textContent,
+  const readyCount = () => page.$$eval('td', (tds) => tds.filter((td) => td.textContent === 'ready').length);
+  const uploaded = async (what, count) => {
+    await page.waitForSelector('text=is uploaded and committed', {timeout: 180000});
+    await page.waitForFunction((n) => [...document.querySelectorAll('td')]
+      .filter((td) => td.textContent === 'ready').length === n, count, {timeout: 60000});
+    check(true, `${what} uploads and commits as dataset ${count}`);
+  };
+  const fileRows = () => page.$$eval('.file', (nodes) => nodes.map((n) => ({
+    path: n.dataset.path, state: n.querySelector('span')?.textContent,
     value: n.querySelector('progress').value, max: n.querySelector('progress').max})));
+  const uploadStart = Date.now();
+  await dropPaths(page, '#drop-zone', [BLOCK]);
+  await uploaded('the block folder dropped on the drop zone', 1);
+  report.upload_seconds = (Date.now() - uploadStart) / 1000;
+  const rows = await fileRows();
   const expected = manifest.images.length;
   check(rows.filter((r) => r.path.startsWith('images/')).length === expected,
         `one progress bar per image (${rows.length} rows, ${expected} images)`);
   check(rows.every((r) => r.state === 'done' && r.value === r.max), 'every file reached 100 %');
   await pageChecks('datasets after upload');
-  await page.waitForSelector('td >> text=ready');  // the list shows the committed dataset
   if (SHOTS) {
     await page.evaluate(() => window.scrollTo(0, 0));
     await page.screenshot({path: path.join(SHOTS, 'console-upload.png'), fullPage: false});
   }
 
-  // The same block as one .tar.gz: the console reads its block.json in the browser, creates the
-  // dataset, sends the archive whole (POST .../archive) and commits.
+  // The same folder through the folder picker (keyboard users, browsers without drag and drop).
+  await page.setInputFiles('#folder', BLOCK);
+  await uploaded('the block folder chosen in the folder picker', 2);
+  check((await fileRows()).every((r) => r.state === 'done'), 'every file of the picked folder is done');
+
+  // The block as one archive: the console reads block.json out of it in the browser, creates the
+  // dataset, sends the archive whole (POST .../archive) and commits. A .tar.gz through the
+  // archive picker, a .zip dropped on the drop zone.
   const tarball = path.join(WORK, 'tiny7.tar.gz');
   execFileSync('tar', ['-czf', tarball, '-C', path.dirname(BLOCK), path.basename(BLOCK)]);
   await page.setInputFiles('#archive', tarball);
-  await page.waitForFunction(() => [...document.querySelectorAll('td')]
-    .filter((td) => td.textContent === 'ready').length === 2, null, {timeout: 120000});
-  check(await page.isVisible('text=is uploaded and committed'), 'a .tar.gz of the block uploads as a second dataset');
+  await uploaded('a .tar.gz of the block chosen in the archive picker', 3);
+  const zipball = path.join(WORK, 'tiny7.zip');
+  execFileSync('python3', ['-m', 'zipfile', '-c', zipball, path.basename(BLOCK)], {cwd: path.dirname(BLOCK)});
+  await dropPaths(page, '#drop-zone', [zipball]);
+  await uploaded('a .zip of the block dropped on the drop zone', 4);
+  const archiveRow = await fileRows();
+  check(archiveRow.length === 1 && archiveRow[0].path === 'tiny7.zip' && archiveRow[0].value === archiveRow[0].max,
+        `the archive upload shows one bar at 100 %: ${JSON.stringify(archiveRow)}`);
+  check(await readyCount() === 4, 'the list shows the four committed datasets');
 
   // Start the job: aerial only (the checkboxes), cheaper options (the JSON field).
   await page.getByLabel('mms', {exact: true}).uncheck();
@@ -158,6 +179,46 @@ try {
   });
   check(/<html/i.test(reportHtml), 'the job page links the HTML report');
   await pageChecks('job (finished)');
+
+  // Restart from a stage: the console's select and button. The server answers with the job
+  // accepted again, the stages before `export` kept (their artifacts are reused), `export` and
+  // what follows queued; the job runs to success once more and the viewer comes back.
+  await page.selectOption('#restart-from', 'export');
+  const [restartAnswer] = await Promise.all([
+    page.waitForResponse((r) => r.url().includes(`/jobs/${jobId}/restart`)),
+    page.click('#restart'),
+  ]);
+  const restarted = await restartAnswer.json();
+  const order = restarted.stages.map((st) => st.name);
+  const kept = restarted.stages.slice(0, order.indexOf('export'));
+  const rerun = restarted.stages.slice(order.indexOf('export'));
+  check(restartAnswer.status() === 200 && ['accepted', 'running'].includes(restarted.status) &&
+        kept.length >= 8 && kept.every((st) => st.status === 'successful') &&
+        rerun.length >= 1 && rerun.every((st) => st.status !== 'successful'),
+        `restart from export keeps ${kept.map((st) => st.name)} and re-runs ${rerun.map((st) => `${st.name}:${st.status}`)}`);
+  await page.waitForFunction(() => document.querySelector('#job-status strong')?.textContent === 'successful' &&
+    document.querySelector('#viewer[data-ready="true"]'), null, {timeout: 300000, polling: 500});
+  check(true, 'the restarted job succeeds again and the viewer shows its model');
+
+  // Cancel: a new job with the default options on the first dataset (from the list), cancelled
+  // from its page while a stage runs; the job ends dismissed and its Cancel button is disabled.
+  await page.click('nav >> text=Datasets');
+  await page.click('button:has-text("New job on") >> nth=0');
+  await page.click('text=Start the job');
+  await page.waitForSelector('#job-status strong');
+  const cancelledId = decodeURIComponent(page.url().split('#/jobs/')[1]);
+  check(cancelledId !== jobId, `a second job started (${cancelledId})`);
+  await page.waitForFunction(() => [...document.querySelectorAll('tr[data-stage] td:nth-child(2)')]
+    .some((td) => td.textContent === 'running'), null, {timeout: 120000, polling: 200});
+  await page.click('#cancel');
+  await page.waitForFunction(() => document.querySelector('#job-status strong')?.textContent === 'dismissed',
+                             null, {timeout: 60000, polling: 200});
+  check(await page.isDisabled('#cancel'), 'the cancelled job is dismissed and its Cancel button disabled');
+  const afterCancel = await (await fetch(`${server.url}/jobs/${cancelledId}`,
+                                         {headers: {Authorization: `Bearer ${token}`}})).json();
+  check(afterCancel.status === 'dismissed' && !afterCancel.stages.some((st) => st.status === 'running'),
+        `the server holds the job dismissed, no stage running: ${afterCancel.stages.map((st) => `${st.name}:${st.status}`)}`);
+  await pageChecks('job (dismissed)');
 
   await page.click('nav >> text=Jobs');
   await page.waitForSelector(`a[href="#/jobs/${jobId}"]`);

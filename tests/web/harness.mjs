@@ -70,6 +70,26 @@ export async function openBrowser(viewport = {width: 1280, height: 900}) {
   return openHeadlessChromium(TOOLS_MODULES, viewport);
 }
 
+// Drags files or folders from disk onto the element at `selector` and drops them, as a user
+// does from a file manager: over the DevTools protocol Chromium gets the paths themselves, so a
+// dropped folder arrives as a real FileSystemEntry tree (a DataTransfer made in the page could
+// only carry plain files).
+export async function dropPaths(page, selector, paths) {
+  const box = await page.locator(selector).boundingBox();
+  if (!box) throw new Error(`dropPaths: ${selector} is not visible`);
+  const x = box.x + box.width / 2;
+  const y = box.y + box.height / 2;
+  const cdp = await page.context().newCDPSession(page);
+  const data = {items: [], files: paths, dragOperationsMask: 1};  // 1: copy
+  try {
+    for (const type of ['dragEnter', 'dragOver', 'drop']) {
+      await cdp.send('Input.dispatchDragEvent', {type, x, y, data});
+    }
+  } finally {
+    await cdp.detach();
+  }
+}
+
 // Records console errors, page errors, failed requests and requests to origins not in
 // `allowed` (which are aborted: the console must work offline).
 export async function watchPage(page, allowed) {

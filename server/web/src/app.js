@@ -98,10 +98,10 @@ async function datasetsPage() {
 function renderUpload(area, onUploaded) {
   const picker = el('input', {id: 'folder', type: 'file', webkitdirectory: true, multiple: true,
                                class: 'visually-hidden'});
-  const archive = el('input', {id: 'archive', type: 'file', accept: '.tar,.tar.gz,.tgz',
+  const archive = el('input', {id: 'archive', type: 'file', accept: '.tar,.tar.gz,.tgz,.zip',
                                 class: 'visually-hidden'});
   const drop = el('div', {class: 'drop', id: 'drop-zone'},
-    el('p', {}, 'Drop a survey block folder (with its block.json) or a .tar / .tar.gz of it here, or'),
+    el('p', {}, 'Drop a survey block folder (with its block.json) or a .tar, .tar.gz or .zip of it here, or'),
     el('label', {for: 'folder', class: 'button-like'}, 'Choose a block folder'), picker, ' ',
     el('label', {for: 'archive', class: 'button-like'}, 'Choose an archive'), archive);
   const progress = el('div', {class: 'files', tabindex: 0, role: 'region', 'aria-label': 'upload progress per file'});

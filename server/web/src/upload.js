@@ -12,6 +12,9 @@ export const PARALLEL_FILES = 4;
 export async function filesFromDrop(dataTransfer) {
   const entries = [...dataTransfer.items].map((item) => item.webkitGetAsEntry && item.webkitGetAsEntry())
     .filter(Boolean);
+  // Without entries (a browser without the FileSystem API, or files made by a script) only plain
+  // files come through: an archive still does.
+  if (entries.length === 0) return filesFromInput(dataTransfer.files);
   const out = [];
   const walk = async (entry, prefix) => {
     if (entry.isFile) {
@@ -106,47 +109,173 @@ async function uploadFile(datasetId, path, file, storedBytes, onFile, signal) {
 }
 
 // ---- archives -----------------------------------------------------------------------------------
-// A .tar or .tar.gz of the block folder: block.json is read out of it in the browser (the dataset
-// is created from it), then the archive goes whole to POST /v1/datasets/{id}/archive, which
-// stores the entries the manifest expects. (A .zip would need its own reader; use a folder.)
+// A .tar, .tar.gz or .zip of the block folder: block.json is read out of it in the browser (the
+// dataset is created from it), then the archive goes whole to POST /v1/datasets/{id}/archive,
+// which stores the entries the manifest expects. Neither reader holds the archive in memory: a
+// survey block is gigabytes.
 export function isArchive(file) {
-  return /\.(tar|tar\.gz|tgz)$/i.test(file.name);
+  return /\.(tar|tar\.gz|tgz|zip)$/i.test(file.name);
 }
 
+const isZip = (file) => /\.zip$/i.test(file.name);
+const BLOCK_JSON = /^(\.\/)?([^/]+\/)?block\.json$/;
+
 // The text of the archive's block.json (at its top or one folder below), or null.
+export async function blockJsonFromArchive(file) {
+  try {
+    return await (isZip(file) ? blockJsonFromZip(file) : blockJsonFromTar(file));
+  } catch (e) {
+    // A truncated or damaged archive reads past its end: that is "no block.json", not a crash.
+    if (e instanceof RangeError) return null;
+    throw e;
+  }
+}
+
+// Sequential reads of exactly n bytes from a stream (null at its end), skipping without keeping.
+function streamReader(stream) {
+  const reader = stream.getReader();
+  let pending = new Uint8Array(0);
+  const fill = async (n) => {
+    while (pending.length < n) {
+      const {done, value} = await reader.read();
+      if (done) return false;
+      const joined = new Uint8Array(pending.length + value.length);
+      joined.set(pending);
+      joined.set(value, pending.length);
+      pending = joined;
+    }
+    return true;
+  };
+  return {
+    async read(n) {
+      if (!await fill(n)) return null;
+      const out = pending.slice(0, n);
+      pending = pending.subarray(n);
+      return out;
+    },
+    async skip(n) {
+      while (n > 0) {
+        if (pending.length === 0 && !await fill(1)) return;
+        const step = Math.min(n, pending.length);
+        pending = pending.subarray(step);
+        n -= step;
+      }
+    },
+    cancel: () => reader.cancel().catch(() => {}),
+  };
+}
+
 export async function blockJsonFromTar(file) {
   let stream = file.stream();
   if (/(gz|tgz)$/i.test(file.name)) stream = stream.pipeThrough(new DecompressionStream('gzip'));
-  const bytes = new Uint8Array(await new Response(stream).arrayBuffer());
-  const text = (from, length) => {
+  const input = streamReader(stream);
+  const text = (bytes, from, length) => {
     const raw = bytes.subarray(from, from + length);
     const end = raw.indexOf(0);
     return new TextDecoder().decode(end < 0 ? raw : raw.subarray(0, end));
   };
-  let longName = null;
-  for (let at = 0; at + 512 <= bytes.length;) {
-    const name = text(at, 100);
-    if (!name) break;  // the two zero blocks at the end
-    const size = parseInt(text(at + 124, 12).trim() || '0', 8);
-    const type = String.fromCharCode(bytes[at + 156] || 48);
-    const prefix = text(at + 257, 6).startsWith('ustar') ? text(at + 345, 155) : '';
-    let path = longName || (prefix ? `${prefix}/${name}` : name);
-    longName = null;
-    const data = at + 512;
-    if (type === 'L') {
-      longName = text(data, size);  // GNU long name of the next entry
-    } else if (type === '0' || type === '\0') {
-      path = path.replace(/^\.\//, '');
-      if (/^([^/]+\/)?block\.json$/.test(path)) return new TextDecoder().decode(bytes.subarray(data, data + size));
+  try {
+    let longName = null;
+    for (;;) {
+      const header = await input.read(512);
+      if (!header) return null;
+      const name = text(header, 0, 100);
+      if (!name) return null;  // the two zero blocks at the end
+      const size = parseInt(text(header, 124, 12).trim() || '0', 8);
+      if (!Number.isFinite(size) || size < 0) return null;
+      const type = String.fromCharCode(header[156] || 48);
+      const prefix = text(header, 257, 6).startsWith('ustar') ? text(header, 345, 155) : '';
+      const path = longName || (prefix ? `${prefix}/${name}` : name);
+      longName = null;
+      const padded = Math.ceil(size / 512) * 512;
+      const regular = type === '0' || type === '\0';
+      if (type === 'L' || type === 'x' || (regular && BLOCK_JSON.test(path))) {
+        const data = await input.read(padded);
+        if (!data) return null;
+        const value = new TextDecoder().decode(data.subarray(0, size));
+        if (regular) return value;
+        if (type === 'L') longName = value.replace(/\0+$/, '');  // GNU long name of the next entry
+        // POSIX pax header of the next entry: "<length> path=<name>\n" records.
+        if (type === 'x') longName = /(?:^|\n)\d+ path=([^\n]*)\n/.exec(value)?.[1] ?? null;
+      } else {
+        await input.skip(padded);
+      }
     }
-    at = data + Math.ceil(size / 512) * 512;
+  } finally {
+    input.cancel();
+  }
+}
+
+// Zip: the central directory at the end names every entry with its local header's offset, so
+// only the tail, one local header and block.json itself are read (zip64 included: blocks reach
+// gigabytes).
+export async function blockJsonFromZip(file) {
+  const bytesAt = async (from, length) =>
+    new DataView(await file.slice(from, from + length).arrayBuffer());
+  const tailLength = Math.min(file.size, 22 + 65535 + 20);  // EOCD + longest comment + zip64 locator
+  const tail = await bytesAt(file.size - tailLength, tailLength);
+  let eocd = -1;
+  for (let at = tail.byteLength - 22; at >= 0; at--) {
+    if (tail.getUint32(at, true) === 0x06054b50) { eocd = at; break; }
+  }
+  if (eocd < 0) return null;
+  let entries = tail.getUint16(eocd + 10, true);
+  let directoryOffset = tail.getUint32(eocd + 16, true);
+  let directorySize = tail.getUint32(eocd + 12, true);
+  if ((directoryOffset === 0xffffffff || directorySize === 0xffffffff || entries === 0xffff) &&
+      eocd >= 20 &&
+      tail.getUint32(eocd - 20, true) === 0x07064b50) {
+    const record = await bytesAt(Number(tail.getBigUint64(eocd - 12, true)), 56);
+    if (record.getUint32(0, true) !== 0x06064b50) return null;
+    entries = Number(record.getBigUint64(32, true));
+    directorySize = Number(record.getBigUint64(40, true));
+    directoryOffset = Number(record.getBigUint64(48, true));
+  }
+  if (directoryOffset + directorySize > file.size) return null;
+  const directory = await bytesAt(directoryOffset, directorySize);
+  const decoder = new TextDecoder();
+  for (let at = 0, i = 0; i < entries && at + 46 <= directory.byteLength; i++) {
+    if (directory.getUint32(at, true) !== 0x02014b50) return null;
+    const method = directory.getUint16(at + 10, true);
+    let compressed = directory.getUint32(at + 20, true);
+    let size = directory.getUint32(at + 24, true);
+    const nameLength = directory.getUint16(at + 28, true);
+    const extraLength = directory.getUint16(at + 30, true);
+    const commentLength = directory.getUint16(at + 32, true);
+    let local = directory.getUint32(at + 42, true);
+    const name = decoder.decode(new Uint8Array(directory.buffer, directory.byteOffset + at + 46, nameLength));
+    // Zip64: the 32-bit fields that read 0xffffffff are in extra field 0x0001, in this order.
+    for (let x = at + 46 + nameLength; x + 4 <= at + 46 + nameLength + extraLength;) {
+      const id = directory.getUint16(x, true);
+      const length = directory.getUint16(x + 2, true);
+      if (id === 0x0001) {
+        let v = x + 4;
+        const next = () => { const value = Number(directory.getBigUint64(v, true)); v += 8; return value; };
+        if (size === 0xffffffff) size = next();
+        if (compressed === 0xffffffff) compressed = next();
+        if (local === 0xffffffff) local = next();
+      }
+      x += 4 + length;
+    }
+    at += 46 + nameLength + extraLength + commentLength;
+    if (!BLOCK_JSON.test(name)) continue;
+    const header = await bytesAt(local, 30);
+    if (header.getUint32(0, true) !== 0x04034b50) return null;
+    const start = local + 30 + header.getUint16(26, true) + header.getUint16(28, true);
+    const data = file.slice(start, start + compressed);
+    if (method === 0) return data.text();
+    if (method === 8) {
+      return new Response(data.stream().pipeThrough(new DecompressionStream('deflate-raw'))).text();
+    }
+    throw new Error(`${file.name}: block.json is compressed with zip method ${method}; ` +
+                    'only stored (0) and deflate (8) are read');
   }
   return null;
 }
 
 // onProgress(sentBytes, totalBytes). XMLHttpRequest: fetch reports no upload progress.
 export async function uploadArchive(file, {onDataset, onProgress} = {}) {
-  const manifest = await blockJsonFromTar(file);
+  const manifest = await blockJsonFromArchive(file);
   if (!manifest) throw new Error(`${file.name} has no block.json at its top (or one folder below)`);
   const dataset = await json('POST', '/v1/datasets', manifest);
   if (onDataset) onDataset(dataset);
@@ -154,7 +283,8 @@ export async function uploadArchive(file, {onDataset, onProgress} = {}) {
     const xhr = new XMLHttpRequest();
     xhr.open('POST', `/v1/datasets/${dataset.id}/archive`);
     for (const [key, value] of Object.entries(authHeaders())) xhr.setRequestHeader(key, value);
-    xhr.setRequestHeader('Content-Type', /gz$/i.test(file.name) ? 'application/gzip' : 'application/x-tar');
+    xhr.setRequestHeader('Content-Type', isZip(file) ? 'application/zip'
+      : /gz$/i.test(file.name) ? 'application/gzip' : 'application/x-tar');
     xhr.upload.onprogress = (e) => onProgress && onProgress(e.loaded, e.total || file.size);
     xhr.onload = () => {
       if (xhr.status >= 200 && xhr.status < 300) return resolve();
