@@ -39,29 +39,18 @@ bench: build
 clean:
 	rm -rf $(BUILD_DIR)
 
-# The unit tests of the modules that take user data (manifests, HTTP requests, uploads and
-# archives, the store and scheduler, PLY / COLMAP / feature files) and the fuzz corpus replays
-# (tests/fuzz/), built with AddressSanitizer + UndefinedBehaviorSanitizer in their own tree; any
-# report (a leak included) fails. Not the cross-process and end-to-end tests (integration/, e2e/,
-# server/binary): they run the whole pipeline, minutes already, several times that under ASan.
-# Not the image and geometry stages either (sfm matching, dense, mesh, texture): their inputs are
-# our own stages' outputs, and building OpenCV/PCL/CGAL/Ceres-heavy code again with ASan would
-# double CI's compile time (the COLMAP fuzz target compiles only the reader, without Ceres).
+# Every C++ unit test (ctest label `unit`, cmake/CitymeshHelpers.cmake) and the fuzz corpus
+# replays (tests/fuzz/), built with AddressSanitizer + UndefinedBehaviorSanitizer in their own tree
+# (the tools they start, such as citymesh-server in server/binary, are instrumented too); any
+# report (a leak included) fails; tests/lsan.supp lists the leaks of Debian libraries, each with
+# its reason. Not the Python/Node integration and end-to-end tests: they run whole pipelines,
+# minutes already, several times that under ASan.
 ASAN_BUILD_DIR ?= build-asan
-ASAN_UNIT_TESTS := api/schemas api/block api/problem api/pipeline api/sha256 api/http_client \
-  server/store server/message server/scheduler server/router server/uploads server/archive \
-  server/maintenance schema/migrations cli/upload_plan worker/core dense/cloud sfm/model
-ASAN_FUZZ_TARGETS := block http archive ply colmap
-ASAN_TESTS := $(ASAN_UNIT_TESTS) $(addprefix fuzz/,$(ASAN_FUZZ_TARGETS))
-_asan_empty :=
-_asan_space := $(_asan_empty) $(_asan_empty)
-ASAN_REGEX := ^($(subst $(_asan_space),|,$(strip $(ASAN_TESTS))))$$
-ASAN_BINARIES := $(addsuffix _test,$(subst /,_,$(ASAN_UNIT_TESTS))) \
-  $(addprefix fuzz_,$(ASAN_FUZZ_TARGETS))
 
 test-asan: deps
 	cmake -S . -B $(ASAN_BUILD_DIR) -G Ninja -DCITYMESH_SANITIZE=ON $(CMAKE_FLAGS)
-	cmake --build $(ASAN_BUILD_DIR) -j $(JOBS) --target $(ASAN_BINARIES)
+	cmake --build $(ASAN_BUILD_DIR) -j $(JOBS)
 	cd $(ASAN_BUILD_DIR) && ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 \
+	  LSAN_OPTIONS=suppressions=$(CURDIR)/tests/lsan.supp:print_suppressions=0 \
 	  UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
-	  ctest --output-on-failure -j $(JOBS) --timeout 900 --no-tests=error -R '$(ASAN_REGEX)'
+	  ctest --output-on-failure -j $(JOBS) --timeout 1800 --no-tests=error -L '^(unit|fuzz)$$'

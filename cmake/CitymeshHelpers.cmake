@@ -44,7 +44,9 @@ function(add_citymesh_test module name)
   if(NOT ARG_TIMEOUT)
     set(ARG_TIMEOUT 300)
   endif()
-  set_tests_properties(${module}/${name} PROPERTIES TIMEOUT ${ARG_TIMEOUT} LABELS "${module};${ARG_LABELS}"
+  # Label `unit`: every C++ test made here, the set `make test-asan` runs under the sanitizers.
+  set_tests_properties(${module}/${name} PROPERTIES TIMEOUT ${ARG_TIMEOUT}
+    LABELS "${module};unit;${ARG_LABELS}"
     ENVIRONMENT "CITYMESH_BIN_DIR=${CMAKE_RUNTIME_OUTPUT_DIRECTORY};CITYMESH_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
 endfunction()
 

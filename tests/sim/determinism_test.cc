@@ -3,6 +3,7 @@
 
 #include <map>
 
+#include "tests/sanitizer.h"
 #include "tests/sim/scene.h"
 #include "tests/sim/sim_test_util.h"
 
@@ -21,6 +22,10 @@ std::map<std::string, std::string> HashTree(const fs::path& root) {
 }
 
 TEST(Determinism, SameSeedGivesByteIdenticalOutput) {
+  if (CITYMESH_UNDER_ASAN) {
+    GTEST_SKIP() << "two tiny blocks take 8 minutes under ASan, and sim/block already renders "
+                    "that preset there; byte identity is checked by the normal build";
+  }
   const fs::path a = GenerateTiny("det-a", 11);
   const fs::path b = GenerateTiny("det-b", 11);
   const auto ha = HashTree(a), hb = HashTree(b);

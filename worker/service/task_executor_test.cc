@@ -15,6 +15,7 @@
 #include "api/sha256.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
+#include "tests/sanitizer.h"
 #include "worker/core/task_dir.h"
 #include "worker/service/lease_loop.h"
 
@@ -258,6 +259,11 @@ TEST_F(TaskExecutorTest, CrashIsRetryable) {
 }
 
 TEST_F(TaskExecutorTest, MemoryLimitIsNamed) {
+  if (CITYMESH_UNDER_ASAN) {
+    GTEST_SKIP() << "the limit is RLIMIT_AS, and an ASan child reserves terabytes of address "
+                    "space for its shadow memory before main(): it cannot start under any limit; "
+                    "the normal build runs this test";
+  }
   options_.memory_limit_bytes = 1ull << 30;
   task_.options = {{"testing", {{"seconds", 0}, {"memory_mb", 2048}}}};
   EXPECT_EQ(Run(), TaskOutcome::kFailed);
