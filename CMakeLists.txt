@@ -16,6 +16,15 @@ option(CITYMESH_SANITIZE "Build with AddressSanitizer + UndefinedBehaviorSanitiz
 # Every binary (tools and tests) lands in build/bin so scripts and tests find each other.
 set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 
+# Every test links its libraries statically, so debug info is most of a build's size (3.4 GB of
+# build/bin, 6.8 GB under ASan): compressed at link time it takes about a third, and CI, which
+# builds both trees on one disk, no longer runs out of space. Link-only, so ccache still hits.
+include(CheckLinkerFlag)
+check_linker_flag(CXX "-Wl,--compress-debug-sections=zlib" CITYMESH_LINKER_COMPRESSES_DEBUG)
+if(CITYMESH_LINKER_COMPRESSES_DEBUG)
+  add_link_options(-Wl,--compress-debug-sections=zlib)
+endif()
+
 list(APPEND CMAKE_MODULE_PATH ${PROJECT_SOURCE_DIR}/cmake)
 include(CitymeshCcache)
 include(CitymeshDependencies)

@@ -82,10 +82,11 @@ int main(int argc, char** argv) {
     const SimulateSummary s = Simulate(so);
     std::printf(
         "{\"preset\":\"%s\",\"seed\":%llu,\"images\":%d,\"aerial\":%d,\"mms\":%d,"
-        "\"backpack\":%d,\"gcps\":%d,\"gcp_observations\":%d,\"lidar_points\":%zu,"
+        "\"backpack\":%d,\"gcps\":%d,\"gcps_observed\":%d,\"gcp_observations\":%d,"
+        "\"lidar_points\":%zu,"
         "\"seconds\":%.2f}\n",
         so.preset.c_str(), static_cast<unsigned long long>(so.seed), s.images, s.aerial, s.mms,
-        s.backpack, s.gcps, s.gcp_observations, s.lidar_points, s.seconds);
+        s.backpack, s.gcps, s.gcps_observed, s.gcp_observations, s.lidar_points, s.seconds);
     return 0;
   } catch (const std::invalid_argument& e) {
     std::fprintf(stderr, "citymesh-simulate: %s\n", e.what());

@@ -584,7 +584,7 @@ Scene BuildScene(const SceneConfig& cfg, uint64_t seed) {
         char id[16];
         std::snprintf(id, sizeof(id), "G%03d", k);
         b.Gcp(id, k % 3 == 2 ? "check" : "control", Vec3(lot.x0 - 1.75, lot.y0 + 4, kCurbHeight),
-              0.8);
+              cfg.lot_target_m);
       }
     }
   }

@@ -101,6 +101,9 @@ struct SceneConfig {
   double pitch_m = 80.0;  // distance between road centre lines
   int cars_per_lane = 2;
   int pedestrians_per_sidewalk = 2;
+  // Edge of the ground target on every generic lot's sidewalk. Survey offices size aerial targets
+  // at 5-10 ground samples; 0.8 m suits the aerial GSD of tiny and small (0.15 m, 0.12 m).
+  double lot_target_m = 0.8;
 };
 
 struct Scene {

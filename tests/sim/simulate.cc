@@ -62,6 +62,10 @@ SceneConfig PresetSceneConfig(const std::string& name) {
     c.special_x = c.special_y = 5;
     c.cars_per_lane = 6;
     c.pedestrians_per_sidewalk = 6;
+    // The city is flown at 200 m with f = 700 px (GSD 0.29 m): a 0.8 m target would be under
+    // 3 px, too small to measure, and no street platform drives most lots. 2.4 m targets are
+    // 8 px in the nadir and >= 5 px in the obliques (MakePreset, CityLotTargetsAreMeasurable).
+    c.lot_target_m = 2.4;
   } else {
     throw std::invalid_argument("unknown preset '" + name + "'");
   }
@@ -213,7 +217,7 @@ std::string BlockReadme(const Preset& p, uint64_t seed, const SimulateSummary& s
   walk drift. The declared `center_sigma_m` / `rotation_sigma_deg` are the model's 1-sigma.
 - Interior orientation in `block.json` is a calibration: it differs from the true values in
   `truth/cameras.json` by a realistic calibration error (fx ~0.02 %, cx/cy ~0.3 px, k1 ~1 %).
-- GCPs: 2x2 black/white checker targets (0.6-0.8 m on the ground, 1.2 m on roofs) rendered into the
+- GCPs: 2x2 black/white checker targets (0.6-0.8 m on the ground, 2.4 m on the lots of `city`, 1.2 m on roofs) rendered into the
   images; `xyz` is the surveyed target centre (sigma 1 cm), observations have 0.3 px noise.
 - Times are UTC. Each platform has its own campaign date (UAV November 2016; MMS and backpack
   May 2019), so sun direction, exposure and white balance differ between platforms.
@@ -244,6 +248,24 @@ std::string BlockReadme(const Preset& p, uint64_t seed, const SimulateSummary& s
   and tile walls at close range, posters, the bridge over the dead end and the space under it; the
   front camera sees the operator's head at the bottom (masked).
 )";
+}
+
+// Where a GCP target's centre is measurable in an image: inside it, facing the camera at a
+// reasonable angle, at least 5 pixels across and not hidden by the scene (or by `dyn`, the moving
+// objects and rig of that image, when given). nullopt when it is not.
+std::optional<Vec2> GcpTargetInView(const Gcp& gcp, const Camera& camera, const Tracer& tracer,
+                                    const Tracer::Dynamic* dyn) {
+  const Vec3 c = gcp.center + gcp.normal * 0.004;
+  const auto uv = camera.Project(c);
+  if (!uv || !camera.InImage(*uv, 2.0)) return std::nullopt;
+  const Vec3 to = c - camera.pose.center;
+  const double dist = to.norm();
+  if (-gcp.normal.dot(to / dist) < 0.25) return std::nullopt;
+  if (gcp.size_m * camera.k.MeanFocal() / camera.Depth(c) < 5.0) return std::nullopt;
+  const Hit h =
+      tracer.Intersect(camera.pose.center, to / dist, 0.f, static_cast<float>(dist - 0.02), dyn);
+  if (h.valid) return std::nullopt;
+  return uv;
 }
 
 }  // namespace
@@ -280,7 +302,18 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
       const Platform p = survey.sensors[shot.sensor].platform;
       ++(p == Platform::kAerial ? sum.aerial : p == Platform::kMms ? sum.mms : sum.backpack);
     }
+    // Which GCP targets the plan images, from the geometry alone: the rig body, masks and
+    // moving objects need the renders, so a full run can observe slightly fewer.
     sum.gcps = static_cast<int>(scene.gcps.size());
+    std::vector<int> views(scene.gcps.size(), 0);
+    for (const Shot& shot : survey.shots)
+      for (size_t g = 0; g < scene.gcps.size(); ++g)
+        if (GcpTargetInView(scene.gcps[g], shot.camera, tracer, nullptr)) ++views[g];
+    for (int n : views) {
+      sum.gcp_observations += n;
+      sum.gcps_observed += n >= 2 ? 1 : 0;
+    }
+    sum.seconds = elapsed_s();
     return sum;
   }
   const std::vector<InitialEo> eo = PerturbStations(survey, tracer, opt.gnss, opt.seed);
@@ -372,17 +405,8 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
           // GCP observations: the target centre is measurable when it is in the image,
           // unmasked, unoccluded, seen at a reasonable angle and at least a few pixels large.
           for (size_t g = 0; g < scene.gcps.size(); ++g) {
-            const Gcp& gcp = scene.gcps[g];
-            const Vec3 c = gcp.center + gcp.normal * 0.004;
-            const auto uv = shot.camera.Project(c);
-            if (!uv || !shot.camera.InImage(*uv, 2.0)) continue;
-            const Vec3 to = c - shot.camera.pose.center;
-            const double dist = to.norm();
-            if (-gcp.normal.dot(to / dist) < 0.25) continue;
-            if (gcp.size_m * shot.camera.k.MeanFocal() / shot.camera.Depth(c) < 5.0) continue;
-            const Hit h = tracer.Intersect(shot.camera.pose.center, to / dist, 0.f,
-                                           static_cast<float>(dist - 0.02), &dyn);
-            if (h.valid) continue;
+            const auto uv = GcpTargetInView(scene.gcps[g], shot.camera, tracer, &dyn);
+            if (!uv) continue;
             const int px = static_cast<int>(uv->x()), py = static_cast<int>(uv->y());
             if (masks[shot.sensor].at<uint8_t>(py, px) == 0 || r.moving.at<uint8_t>(py, px))
               continue;
@@ -411,6 +435,7 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
     ++sum.images;
     ++(p == Platform::kAerial ? sum.aerial : p == Platform::kMms ? sum.mms : sum.backpack);
   }
+  for (const auto& obs : gcp_obs) sum.gcps_observed += obs.size() >= 2 ? 1 : 0;
 
   const std::vector<LidarPoint> lidar = ScanReference(survey, tracer, preset.lidar, opt.seed);
   log("reference LiDAR: " + std::to_string(lidar.size()) + " points (" +

@@ -52,6 +52,7 @@ struct SimulateSummary {
   int images = 0, aerial = 0, mms = 0, backpack = 0;
   size_t lidar_points = 0;
   int gcps = 0, gcp_observations = 0;
+  int gcps_observed = 0;  // GCPs with two or more image observations (the dry run: from geometry)
   double seconds = 0;
 };
 
