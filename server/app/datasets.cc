@@ -7,14 +7,13 @@
 #include <condition_variable>
 #include <map>
 #include <mutex>
-#include <system_error>
-#include <thread>
 #include <vector>
 
 #include "absl/strings/numbers.h"
 #include "api/block.h"
 #include "api/problem.h"
 #include "server/app/common.h"
+#include "server/app/upload_pipeline.h"
 #include "server/store/strings.h"
 
 namespace citymesh::server {
@@ -58,83 +57,6 @@ absl::StatusOr<ContentRange> ParseContentRange(const std::string& header) {
   }
   return range;
 }
-
-// SHA-256 on a helper thread, so the hash of a large piece overlaps with its pwrite and with
-// receiving the next piece (hashing costs more CPU than either; serially they halved the
-// upload rate). A large piece is copied once into the helper's buffer, so the caller's bytes
-// are never read after Update returns; the next Update or FinalHex waits for the hash to end.
-// Small pieces are hashed inline (in order). The thread starts with the first large piece.
-class ParallelSha256 {
- public:
-  ParallelSha256() = default;
-  ~ParallelSha256() {
-    if (!thread_.joinable()) return;
-    {
-      std::lock_guard lock(mutex_);
-      quit_ = true;
-    }
-    cv_.notify_all();
-    thread_.join();  // after the piece in hand, if any
-  }
-  ParallelSha256(const ParallelSha256&) = delete;
-  ParallelSha256& operator=(const ParallelSha256&) = delete;
-
-  void Update(const char* data, size_t size) {
-    // Below this a thread hand-over costs more than it saves.
-    constexpr size_t kParallelMinBytes = 128 << 10;
-    Wait();
-    if (size >= kParallelMinBytes && !thread_.joinable() && !no_thread_) {
-      try {
-        thread_ = std::thread([this] { Run(); });
-      } catch (const std::system_error&) {
-        no_thread_ = true;  // out of threads: hash inline rather than fail the upload
-      }
-    }
-    if (size < kParallelMinBytes || !thread_.joinable()) {
-      hasher_.Update(data, size);
-      return;
-    }
-    piece_.assign(data, data + size);
-    {
-      std::lock_guard lock(mutex_);
-      busy_ = true;
-    }
-    cv_.notify_all();
-  }
-
-  std::string FinalHex() {
-    Wait();
-    return hasher_.FinalHex();
-  }
-
- private:
-  void Wait() {
-    std::unique_lock lock(mutex_);
-    cv_.wait(lock, [&] { return !busy_; });
-  }
-
-  void Run() {
-    std::unique_lock lock(mutex_);
-    while (true) {
-      cv_.wait(lock, [&] { return busy_ || quit_; });
-      if (!busy_) return;
-      lock.unlock();
-      hasher_.Update(piece_.data(), piece_.size());
-      lock.lock();
-      busy_ = false;
-      cv_.notify_all();
-    }
-  }
-
-  Sha256 hasher_;            // touched by the helper only while busy_
-  std::vector<char> piece_;  // likewise
-  std::mutex mutex_;
-  std::condition_variable cv_;
-  bool busy_ = false;
-  bool quit_ = false;
-  bool no_thread_ = false;
-  std::thread thread_;
-};
 
 absl::Status FsyncFd(int fd, const fs::path& path) {
   if (::fdatasync(fd) != 0) return FileError("fdatasync", path, errno);
@@ -480,7 +402,7 @@ class FileUploadSink : public BodySink {
       size -= skipped;
     }
     if (size == 0) return absl::OkStatus();
-    int64_t end = stored + written_ + static_cast<int64_t>(size);
+    int64_t end = stored + accepted_ + static_cast<int64_t>(size);
     if (total && end > *total) {
       return HttpError(400, "body-too-long",
                        Cat("the body runs past the file's size of ", *total, " bytes"), path_);
@@ -498,10 +420,14 @@ class FileUploadSink : public BodySink {
           Cat("the file exceeds the per-file limit of ", owner_.limits_.max_file_bytes, " bytes"),
           path_);
     }
-    if (hash_from_start) hasher_.Update(data, size);
-    if (absl::Status written = WriteAll(data, size); !written.ok()) return written;
-    StartWriteback();
+    if (absl::Status added = pipeline_->Add(data, size); !added.ok()) return added;
+    accepted_ += static_cast<int64_t>(size);
     return absl::OkStatus();
+  }
+
+  // After Datasets::OpenFileUpload has opened and truncated `fd`.
+  void StartWriting() {
+    pipeline_ = std::make_unique<UploadPipeline>(fd, PartPath(), stored, hash_from_start);
   }
 
   Response Finish() override {
@@ -519,7 +445,12 @@ class FileUploadSink : public BodySink {
           Cat("the body has ", received_, " bytes but Content-Range announced ", *body_length),
           path_));
     }
-    int64_t now_stored = stored + written_;
+    if (absl::Status drained = pipeline_->Drain(); !drained.ok()) {
+      Persist().IgnoreError();  // what was written before the error stays stored
+      Release();
+      return ProblemResponse(drained);
+    }
+    int64_t now_stored = stored + pipeline_->written();
     bool complete = whole_file ? true : (total && now_stored == *total);
     if (!complete) {
       absl::Status kept = Persist();
@@ -541,51 +472,12 @@ class FileUploadSink : public BodySink {
  private:
   fs::path PartPath() const { return owner_.layout_.DatasetPart(id_, path_); }
 
-  absl::Status WriteAll(const char* data, size_t size) {
-    size_t done = 0;
-    while (done < size) {
-      ssize_t n = ::pwrite(fd, data + done, size - done, stored + written_);
-      if (n < 0) {
-        if (errno == EINTR) continue;
-        return FileError("writing", PartPath(), errno);
-      }
-      done += n;
-      written_ += n;
-    }
-    return absl::OkStatus();
-  }
-
-  // Streams the received bytes to disk while the body is still arriving, instead of leaving
-  // the whole file dirty for the fdatasync before the database row commits (which took about a
-  // third of a 512 MiB upload). Every kWritebackStepBytes: start writeback of the newest step
-  // (no wait), then wait for the step before it, which had a whole step's receive time to
-  // finish, and drop its pages from the page cache: an upload then holds at most two steps of
-  // dirty pages and does not push other data out of the cache. Durability is unchanged:
-  // sync_file_range writes no metadata, so nothing counts as stored before the fdatasync.
-  void StartWriteback() {
-    constexpr int64_t kWritebackStepBytes = int64_t{8} << 20;
-    if (writeback_from_ < 0) writeback_from_ = settled_to_ = stored;
-    int64_t end = stored + written_;
-    if (end - writeback_from_ < kWritebackStepBytes) return;
-    // Both are hints: if one fails, the fdatasync still writes everything.
-    ::sync_file_range(fd, writeback_from_, end - writeback_from_, SYNC_FILE_RANGE_WRITE);
-    if (writeback_from_ > settled_to_) {
-      int64_t length = writeback_from_ - settled_to_;
-      if (::sync_file_range(fd, settled_to_, length,
-                            SYNC_FILE_RANGE_WAIT_BEFORE | SYNC_FILE_RANGE_WRITE |
-                                SYNC_FILE_RANGE_WAIT_AFTER) == 0) {
-        ::posix_fadvise(fd, settled_to_, length, POSIX_FADV_DONTNEED);
-      }
-      settled_to_ = writeback_from_;
-    }
-    writeback_from_ = end;
-  }
-
   // Makes the received bytes durable, then records their length.
   absl::Status Persist() {
-    if (fd < 0) return absl::OkStatus();
+    if (fd < 0 || pipeline_ == nullptr) return absl::OkStatus();
+    pipeline_->Drain().IgnoreError();  // the bytes before a write error still count
     if (absl::Status synced = FsyncFd(fd, PartPath()); !synced.ok()) return synced;
-    int64_t now_stored = stored + written_;
+    int64_t now_stored = stored + pipeline_->written();
     return owner_.store_.Write([&](Conn& c) {
       c.Prepare(
            "UPDATE files SET stored_bytes = ? WHERE dataset_id = ? AND path = ? AND complete = 0")
@@ -599,7 +491,7 @@ class FileUploadSink : public BodySink {
     if (absl::Status synced = FsyncFd(fd, PartPath()); !synced.ok()) return ProblemResponse(synced);
     std::string sha;
     if (hash_from_start) {
-      sha = hasher_.FinalHex();
+      sha = pipeline_->FinalHex();
     } else {
       auto hashed = Sha256OfFile(PartPath(), size);
       if (!hashed.ok()) return ProblemResponse(hashed.status());
@@ -654,6 +546,7 @@ class FileUploadSink : public BodySink {
   }
 
   void Release() {
+    pipeline_.reset();  // drains and joins the helpers before the file closes
     if (fd >= 0) ::close(fd);
     fd = -1;
     if (!released_) owner_.UnlockFile(lock_key_);
@@ -662,11 +555,9 @@ class FileUploadSink : public BodySink {
 
   Datasets& owner_;
   std::string id_, path_, lock_key_;
-  int64_t written_ = 0;
+  int64_t accepted_ = 0;  // body bytes handed to the pipeline (written or queued)
   int64_t received_ = 0;
-  int64_t writeback_from_ = -1;  // file offset up to which writeback was started
-  int64_t settled_to_ = -1;      // file offset up to which writeback has finished
-  ParallelSha256 hasher_;
+  std::unique_ptr<UploadPipeline> pipeline_;
   bool ended_ = false;
   bool released_ = false;
 };
@@ -803,6 +694,7 @@ absl::StatusOr<std::unique_ptr<BodySink>> Datasets::OpenFileUpload(const std::st
   if (::ftruncate(sink->fd, sink->stored) != 0) {
     return absl::InternalError(Cat("truncating ", part.string()));
   }
+  sink->StartWriting();
   if (header_sha && !manifest_has_sha) {
     absl::Status noted = store_.Write([&](Conn& c) {
       c.Prepare("UPDATE files SET header_sha256 = ? WHERE dataset_id = ? AND path = ?")

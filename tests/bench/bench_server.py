@@ -19,7 +19,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "integration"))
 from harness import Client, Server, Worker, make_block, upload_file  # noqa: E402
 
 UPLOAD_MIB = int(os.environ.get("CITYMESH_BENCH_UPLOAD_MIB", "512"))
-UPLOAD_ROUNDS = int(os.environ.get("CITYMESH_BENCH_UPLOAD_ROUNDS", "3"))
+UPLOAD_ROUNDS = int(os.environ.get("CITYMESH_BENCH_UPLOAD_ROUNDS", "5"))
 
 
 CURL_VERSION = subprocess.run(["curl", "--version"], capture_output=True,
