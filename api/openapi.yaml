@@ -1088,7 +1088,9 @@ paths:
       description: |
         `citymesh_http_requests_total{method,code}`, `citymesh_http_request_seconds` (histogram),
         `citymesh_queue_depth`, `citymesh_leases_active`, `citymesh_tasks_outstanding` (their sum,
-        the worker autoscaler's metric), `citymesh_jobs{status}`.
+        the worker autoscaler's metric), `citymesh_jobs{status}`,
+        `citymesh_upload_rehashed_bytes_total` (bytes read back from disk to hash a file at its
+        completion: its hash was not kept across its chunks, e.g. after a restart).
       security: []
       responses:
         '200':

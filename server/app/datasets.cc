@@ -69,6 +69,30 @@ Datasets::Datasets(Store& store, const BlobLayout& layout, DatasetLimits limits)
     : store_(store), layout_(layout), limits_(limits) {}
 Datasets::~Datasets() = default;
 
+std::unique_ptr<api::Sha256> Datasets::TakePartialHash(const std::string& key, int64_t offset) {
+  std::lock_guard lock(hashes_mutex_);
+  auto it = partial_hashes_.find(key);
+  if (it == partial_hashes_.end()) return nullptr;
+  std::unique_ptr<api::Sha256> hasher =
+      it->second.offset == offset ? std::move(it->second.hasher) : nullptr;
+  partial_hashes_.erase(it);
+  return hasher;
+}
+
+void Datasets::KeepPartialHash(const std::string& key, int64_t offset,
+                               std::unique_ptr<api::Sha256> hasher) {
+  std::lock_guard lock(hashes_mutex_);
+  if (partial_hashes_.size() >= kMaxPartialHashes && partial_hashes_.count(key) == 0) {
+    // The oldest goes: likely an upload that was abandoned.
+    auto oldest = std::min_element(partial_hashes_.begin(), partial_hashes_.end(),
+                                   [](const auto& a, const auto& b) {
+                                     return a.second.sequence < b.second.sequence;
+                                   });
+    partial_hashes_.erase(oldest);
+  }
+  partial_hashes_[key] = {offset, ++partial_hash_sequence_, std::move(hasher)};
+}
+
 bool Datasets::LockFile(const std::string& key, std::chrono::milliseconds wait) {
   std::unique_lock lock(locks_mutex_);
   if (!locks_cv_.wait_for(lock, wait, [&] { return locked_files_.count(key) == 0; })) {
@@ -425,9 +449,12 @@ class FileUploadSink : public BodySink {
     return absl::OkStatus();
   }
 
-  // After Datasets::OpenFileUpload has opened and truncated `fd`.
-  void StartWriting() {
-    pipeline_ = std::make_unique<UploadPipeline>(fd, PartPath(), stored, hash_from_start);
+  // After Datasets::OpenFileUpload has opened and truncated `fd`. `hasher` covers the `stored`
+  // bytes (new for an empty file, kept from the previous chunk), or is null: then the file is
+  // hashed from disk when it completes.
+  void StartWriting(std::unique_ptr<api::Sha256> hasher) {
+    hash_from_start = hasher != nullptr;
+    pipeline_ = std::make_unique<UploadPipeline>(fd, PartPath(), stored, std::move(hasher));
   }
 
   Response Finish() override {
@@ -478,13 +505,20 @@ class FileUploadSink : public BodySink {
     pipeline_->Drain().IgnoreError();  // the bytes before a write error still count
     if (absl::Status synced = FsyncFd(fd, PartPath()); !synced.ok()) return synced;
     int64_t now_stored = stored + pipeline_->written();
-    return owner_.store_.Write([&](Conn& c) {
+    absl::Status recorded = owner_.store_.Write([&](Conn& c) {
       c.Prepare(
            "UPDATE files SET stored_bytes = ? WHERE dataset_id = ? AND path = ? AND complete = 0")
           .BindAll(now_stored, id_, path_)
           .Run();
       return absl::OkStatus();
     });
+    // Still under the file's lock, so the next chunk finds the hash where it starts.
+    if (recorded.ok() && hash_from_start) {
+      if (auto hasher = pipeline_->TakeHasher()) {
+        owner_.KeepPartialHash(lock_key_, now_stored, std::move(hasher));
+      }
+    }
+    return recorded;
   }
 
   Response Complete(int64_t size) {
@@ -496,6 +530,7 @@ class FileUploadSink : public BodySink {
       auto hashed = Sha256OfFile(PartPath(), size);
       if (!hashed.ok()) return ProblemResponse(hashed.status());
       sha = *hashed;
+      owner_.rehashed_bytes_ += size;
     }
     if (expected_sha256 && sha != *expected_sha256) {
       // The stored bytes are wrong somewhere; keeping them would only make the next resume
@@ -683,7 +718,6 @@ absl::StatusOr<std::unique_ptr<BodySink>> Datasets::OpenFileUpload(const std::st
   if (range) sink->body_length = range->end - range->start + 1;
   sink->expected_sha256 = expected ? expected : header_sha;
   sink->expected_from_header = !manifest_has_sha && header_sha.has_value();
-  sink->hash_from_start = sink->stored == 0;
   if (range && sink->stored > range->end + 1) sink->skip = range->end - range->start + 1;
 
   fs::path part = layout_.DatasetPart(id, path);
@@ -694,7 +728,8 @@ absl::StatusOr<std::unique_ptr<BodySink>> Datasets::OpenFileUpload(const std::st
   if (::ftruncate(sink->fd, sink->stored) != 0) {
     return absl::InternalError(Cat("truncating ", part.string()));
   }
-  sink->StartWriting();
+  sink->StartWriting(sink->stored == 0 ? std::make_unique<api::Sha256>()
+                                       : TakePartialHash(key, sink->stored));
   if (header_sha && !manifest_has_sha) {
     absl::Status noted = store_.Write([&](Conn& c) {
       c.Prepare("UPDATE files SET header_sha256 = ? WHERE dataset_id = ? AND path = ?")

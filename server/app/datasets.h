@@ -5,8 +5,10 @@
 // or kill -9 resumes where the bytes on disk end.
 #pragma once
 
+#include <atomic>
 #include <condition_variable>
 #include <cstdint>
+#include <map>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -14,6 +16,7 @@
 #include <string>
 
 #include "absl/status/statusor.h"
+#include "api/sha256.h"
 #include "nlohmann/json.hpp"
 #include "server/app/archive.h"
 #include "server/app/scheduler.h"
@@ -61,6 +64,10 @@ class Datasets {
                                                               const std::string& id,
                                                               const Request& head);
 
+  // Bytes read back from disk to hash a file at its completion (uploads resumed after a
+  // restart, or whose chunk hash was not kept); `/metrics` citymesh_upload_rehashed_bytes_total.
+  int64_t rehashed_bytes() const { return rehashed_bytes_.load(); }
+
   // Start-up: sets every partial file's stored_bytes to the length of its .part file (the bytes
   // that reached the disk), and clears tmp/.
   absl::Status Reconcile();
@@ -81,9 +88,27 @@ class Datasets {
   nlohmann::json FileJson(const std::string& id, const std::string& path);
   Response ArchiveFinish(const std::string& id, const std::filesystem::path& archive);
 
+  // The hash of a partial file as far as it is stored, kept between its chunk requests so the
+  // request that completes it need not read the whole file back (the console sends 8 MiB
+  // chunks). Only in memory: after a restart, or once kMaxPartialHashes are kept, the file is
+  // hashed from disk at the end as before.
+  static constexpr size_t kMaxPartialHashes = 256;
+  struct PartialHash {
+    int64_t offset = 0;  // the bytes it covers: [0, offset)
+    uint64_t sequence = 0;
+    std::unique_ptr<api::Sha256> hasher;
+  };
+  std::unique_ptr<api::Sha256> TakePartialHash(const std::string& key, int64_t offset);
+  void KeepPartialHash(const std::string& key, int64_t offset,
+                       std::unique_ptr<api::Sha256> hasher);
+
   Store& store_;
   const BlobLayout& layout_;
   DatasetLimits limits_;
+  std::mutex hashes_mutex_;
+  std::map<std::string, PartialHash> partial_hashes_;
+  uint64_t partial_hash_sequence_ = 0;
+  std::atomic<int64_t> rehashed_bytes_{0};
   std::mutex locks_mutex_;
   std::condition_variable locks_cv_;
   std::set<std::string> locked_files_;

@@ -564,7 +564,14 @@ absl::StatusOr<Response> App::Route(Request& request) {
     if (m != "GET") return MethodNotAllowed(m, path);
     auto gauges = scheduler_->ReadGauges();
     if (!gauges.ok()) return gauges.status();
-    return TextResponse(200, "text/plain; version=0.0.4", metrics_.Render(*gauges));
+    std::string text = metrics_.Render(*gauges);
+    text += Cat(
+        "# HELP citymesh_upload_rehashed_bytes_total Bytes read back from disk to hash a file "
+        "at its completion (its hash was not kept across its chunks, e.g. after a restart).\n"
+        "# TYPE citymesh_upload_rehashed_bytes_total counter\n"
+        "citymesh_upload_rehashed_bytes_total ",
+        datasets_->rehashed_bytes(), "\n");
+    return TextResponse(200, "text/plain; version=0.0.4", text);
   }
   // The console, the OGC landing page, /conformance and /api need no token (server/app/web.h).
   if (auto web = ServeWeb(request, path, query, web_dir_)) return std::move(*web);

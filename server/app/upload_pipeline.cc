@@ -10,8 +10,9 @@
 
 namespace citymesh::server {
 
-UploadPipeline::UploadPipeline(int fd, std::filesystem::path path, int64_t offset, bool hash)
-    : fd_(fd), path_(std::move(path)), start_(offset), hash_(hash) {}
+UploadPipeline::UploadPipeline(int fd, std::filesystem::path path, int64_t offset,
+                               std::unique_ptr<api::Sha256> hasher)
+    : fd_(fd), path_(std::move(path)), start_(offset), hasher_(std::move(hasher)) {}
 
 UploadPipeline::~UploadPipeline() {
   if (!threads_) return;
@@ -54,7 +55,7 @@ absl::Status UploadPipeline::Add(const char* data, size_t size) {
   if (!threads_ && size >= kParallelMinBytes) StartThreads();
   if (!threads_) {
     if (!error_.ok()) return error_;
-    if (hash_) hasher_.Update(data, size);
+    if (hasher_) hasher_->Update(data, size);
     error_ = WritePiece(data, size, /*on_writer=*/false);
     return error_;
   }
@@ -88,7 +89,12 @@ int64_t UploadPipeline::written() const {
 
 std::string UploadPipeline::FinalHex() {
   Drain().IgnoreError();
-  return hasher_.FinalHex();
+  return hasher_ ? hasher_->FinalHex() : std::string();
+}
+
+std::unique_ptr<api::Sha256> UploadPipeline::TakeHasher() {
+  if (!Drain().ok()) return nullptr;
+  return std::move(hasher_);
 }
 
 void UploadPipeline::FlushLoop() {
@@ -115,7 +121,7 @@ void UploadPipeline::HashLoop() {
     if (hashed_ == added_) return;  // quit_ with nothing left
     const Piece& piece = ring_[hashed_ % kDepth];
     lock.unlock();
-    if (hash_) hasher_.Update(piece.bytes.data(), piece.bytes.size());
+    if (hasher_) hasher_->Update(piece.bytes.data(), piece.bytes.size());
     lock.lock();
     ++hashed_;
     cv_.notify_all();

@@ -26,6 +26,7 @@
 #include <condition_variable>
 #include <cstdint>
 #include <filesystem>
+#include <memory>
 #include <mutex>
 #include <string>
 #include <thread>
@@ -43,9 +44,10 @@ class UploadPipeline {
   static constexpr int64_t kWritebackStepBytes = int64_t{8} << 20;
   static constexpr int64_t kFlushStepBytes = int64_t{64} << 20;
 
-  // Writes at `offset` onwards of `fd` (not owned; `path` only names it in errors); hashes
-  // every byte when `hash` is set.
-  UploadPipeline(int fd, std::filesystem::path path, int64_t offset, bool hash);
+  // Writes at `offset` onwards of `fd` (not owned; `path` only names it in errors) and feeds
+  // every byte to `hasher` unless it is null (which may have hashed earlier bytes already).
+  UploadPipeline(int fd, std::filesystem::path path, int64_t offset,
+                 std::unique_ptr<api::Sha256> hasher);
   ~UploadPipeline();  // drains, then joins the helpers
   UploadPipeline(const UploadPipeline&) = delete;
   UploadPipeline& operator=(const UploadPipeline&) = delete;
@@ -57,8 +59,11 @@ class UploadPipeline {
   absl::Status Drain();
   // Bytes written to the file so far; after Drain(), every byte before the first error.
   int64_t written() const;
-  // Drains, then the SHA-256 (hex) of all bytes added; only with `hash`.
+  // Drains, then the SHA-256 (hex) of all bytes the hasher saw; only with a hasher.
   std::string FinalHex();
+  // Drains, then gives the hasher back to go on with a later request, or null when there is
+  // none or a write failed (it would then cover bytes that are not in the file).
+  std::unique_ptr<api::Sha256> TakeHasher();
 
  private:
   struct Piece {
@@ -75,8 +80,7 @@ class UploadPipeline {
   const int fd_;
   const std::filesystem::path path_;
   const int64_t start_;
-  const bool hash_;
-  api::Sha256 hasher_;
+  std::unique_ptr<api::Sha256> hasher_;  // null: no hashing
 
   mutable std::mutex mutex_;
   std::condition_variable cv_;

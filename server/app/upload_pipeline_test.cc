@@ -77,7 +77,7 @@ TEST_F(UploadPipelineTest, LargeUploadLandsInOrderAfterTheStoredBytesAndHashesAl
   ASSERT_GE(fd, 0);
   std::string hex;
   {
-    UploadPipeline pipeline(fd, path_, static_cast<int64_t>(stored.size()), /*hash=*/true);
+    UploadPipeline pipeline(fd, path_, static_cast<int64_t>(stored.size()), std::make_unique<api::Sha256>());
     Feed(&pipeline, data, PieceSizes(data.size()));
     ASSERT_TRUE(pipeline.Drain().ok());
     EXPECT_EQ(pipeline.written(), static_cast<int64_t>(data.size()));
@@ -94,7 +94,7 @@ TEST_F(UploadPipelineTest, SmallPiecesAloneAreWrittenInline) {
   const std::string data = Bytes(100 << 10, 2);
   const int fd = ::open(path_.c_str(), O_WRONLY | O_CREAT, 0644);
   ASSERT_GE(fd, 0);
-  UploadPipeline pipeline(fd, path_, 0, /*hash=*/true);
+  UploadPipeline pipeline(fd, path_, 0, std::make_unique<api::Sha256>());
   Feed(&pipeline, data, {1, 4096, 50000, data.size() - 54097});
   // Inline: written before Add returns, no Drain needed.
   EXPECT_EQ(pipeline.written(), static_cast<int64_t>(data.size()));
@@ -108,9 +108,29 @@ TEST_F(UploadPipelineTest, WithoutHashOnlyWrites) {
   const int fd = ::open(path_.c_str(), O_WRONLY | O_CREAT, 0644);
   ASSERT_GE(fd, 0);
   {
-    UploadPipeline pipeline(fd, path_, 0, /*hash=*/false);
+    UploadPipeline pipeline(fd, path_, 0, nullptr);
     Feed(&pipeline, data, PieceSizes(data.size()));
   }  // the destructor drains
+  ::close(fd);
+  EXPECT_TRUE(FileContent() == data);
+}
+
+TEST_F(UploadPipelineTest, AHasherTakenBackGoesOnInTheNextRequest) {
+  // Two requests (Content-Range chunks): the second continues the first's hash.
+  const std::string data = Bytes((3 << 20) + 5, 5);
+  const size_t cut = (1 << 20) + 77;
+  const int fd = ::open(path_.c_str(), O_WRONLY | O_CREAT, 0644);
+  ASSERT_GE(fd, 0);
+  std::unique_ptr<api::Sha256> hasher;
+  {
+    UploadPipeline first(fd, path_, 0, std::make_unique<api::Sha256>());
+    Feed(&first, data.substr(0, cut), {cut});
+    hasher = first.TakeHasher();
+  }
+  ASSERT_NE(hasher, nullptr);
+  UploadPipeline second(fd, path_, static_cast<int64_t>(cut), std::move(hasher));
+  Feed(&second, data.substr(cut), {data.size() - cut});
+  EXPECT_EQ(second.FinalHex(), api::Sha256Hex(data));
   ::close(fd);
   EXPECT_TRUE(FileContent() == data);
 }
@@ -121,7 +141,7 @@ TEST_F(UploadPipelineTest, WriteErrorIsReportedNamingTheFileAndStopsTheUpload) {
   for (size_t first_piece : {size_t{1} << 20, size_t{100}}) {
     const int fd = ::open(path_.c_str(), O_RDONLY);
     ASSERT_GE(fd, 0);
-    UploadPipeline pipeline(fd, path_, 0, /*hash=*/true);
+    UploadPipeline pipeline(fd, path_, 0, std::make_unique<api::Sha256>());
     const std::string data = Bytes(first_piece, 4);
     absl::Status status = pipeline.Add(data.data(), data.size());
     // Queued pieces fail later: a few more are taken before Add reports it.
@@ -134,6 +154,7 @@ TEST_F(UploadPipelineTest, WriteErrorIsReportedNamingTheFileAndStopsTheUpload) {
     EXPECT_FALSE(pipeline.Drain().ok());
     EXPECT_FALSE(pipeline.Add(data.data(), data.size()).ok());
     EXPECT_EQ(pipeline.written(), 0);
+    EXPECT_EQ(pipeline.TakeHasher(), nullptr) << "it hashed bytes that are not in the file";
     ::close(fd);
   }
 }

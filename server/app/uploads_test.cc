@@ -116,6 +116,12 @@ TEST(Uploads, InterruptedBodyKeepsWhatArrivedAndStartupTrustsTheFile) {
                      {{"content-range", Range(5000, a.size() - 1, a.size())}});
   ASSERT_EQ(rest.status, 200) << rest.body;
   EXPECT_EQ(rest.json()["complete"], true);
+  EXPECT_EQ(rest.json()["sha256"], Sha256Hex(a));
+  // The chunk hash lived in the old process: this file was hashed from disk.
+  EXPECT_EQ(h.app().datasets().rehashed_bytes(), static_cast<int64_t>(a.size()));
+  EXPECT_NE(h.Call("GET", "/metrics").body.find("citymesh_upload_rehashed_bytes_total " +
+                                                 std::to_string(a.size())),
+            std::string::npos);
 }
 
 // Pieces of 1 MiB and more are hashed on a helper thread while they are written, and every
@@ -161,8 +167,9 @@ TEST(Uploads, LargePiecesAreHashedAndStoredExactly) {
   auto first = put(0, cut, sha);
   ASSERT_EQ(first.status, 200) << first.body;
   EXPECT_EQ(h.Call("HEAD", target).header("Upload-Offset"), std::to_string(cut));
-  auto rest = put(cut, big.size(), sha);  // resumed: hashed from the file at the end
+  auto rest = put(cut, big.size(), sha);  // resumed: the first chunk's hash goes on
   ASSERT_EQ(rest.status, 200) << rest.body;
+  EXPECT_EQ(h.app().datasets().rehashed_bytes(), 0) << "the file was read back to hash it";
   auto json = nlohmann::json::parse(rest.body);
   EXPECT_EQ(json["complete"], true);
   EXPECT_EQ(json["sha256"], sha);
