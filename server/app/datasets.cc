@@ -412,7 +412,6 @@ class FileUploadSink : public BodySink {
   std::optional<int64_t> body_length;  // the bytes this request promises
   bool whole_file = false;             // no Content-Range: the body is the file
   std::optional<std::string> expected_sha256;
-  bool hash_from_start = false;       // the hasher sees every byte of the file
   bool expected_from_header = false;  // expected_sha256 came from X-Content-SHA256
   int64_t quota_end = INT64_MAX;      // the tenant's byte quota ends at this file offset
 
@@ -453,7 +452,7 @@ class FileUploadSink : public BodySink {
   // bytes (new for an empty file, kept from the previous chunk), or is null: then the file is
   // hashed from disk when it completes.
   void StartWriting(std::unique_ptr<api::Sha256> hasher) {
-    hash_from_start = hasher != nullptr;
+    hash_from_start_ = hasher != nullptr;
     pipeline_ = std::make_unique<UploadPipeline>(fd, PartPath(), stored, std::move(hasher));
   }
 
@@ -513,7 +512,7 @@ class FileUploadSink : public BodySink {
       return absl::OkStatus();
     });
     // Still under the file's lock, so the next chunk finds the hash where it starts.
-    if (recorded.ok() && hash_from_start) {
+    if (recorded.ok() && hash_from_start_) {
       if (auto hasher = pipeline_->TakeHasher()) {
         owner_.KeepPartialHash(lock_key_, now_stored, std::move(hasher));
       }
@@ -524,7 +523,7 @@ class FileUploadSink : public BodySink {
   Response Complete(int64_t size) {
     if (absl::Status synced = FsyncFd(fd, PartPath()); !synced.ok()) return ProblemResponse(synced);
     std::string sha;
-    if (hash_from_start) {
+    if (hash_from_start_) {
       sha = pipeline_->FinalHex();
     } else {
       auto hashed = Sha256OfFile(PartPath(), size);
@@ -591,6 +590,7 @@ class FileUploadSink : public BodySink {
   Datasets& owner_;
   std::string id_, path_, lock_key_;
   int64_t accepted_ = 0;  // body bytes handed to the pipeline (written or queued)
+  bool hash_from_start_ = false;  // the pipeline's hasher sees every byte of the file
   int64_t received_ = 0;
   std::unique_ptr<UploadPipeline> pipeline_;
   bool ended_ = false;

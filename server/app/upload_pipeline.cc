@@ -12,7 +12,14 @@ namespace citymesh::server {
 
 UploadPipeline::UploadPipeline(int fd, std::filesystem::path path, int64_t offset,
                                std::unique_ptr<api::Sha256> hasher)
-    : fd_(fd), path_(std::move(path)), start_(offset), hasher_(std::move(hasher)) {}
+    : fd_(fd),
+      path_(std::move(path)),
+      start_(offset),
+      hasher_(std::move(hasher)),
+      file_end_(offset),
+      writeback_from_(offset),
+      settled_to_(offset),
+      flushed_to_(offset) {}
 
 UploadPipeline::~UploadPipeline() {
   if (!threads_) return;
@@ -147,31 +154,23 @@ void UploadPipeline::WriteLoop() {
 }
 
 absl::Status UploadPipeline::WritePiece(const char* data, size_t size, bool on_writer) {
-  int64_t offset = start_ + [&] {
-    std::lock_guard lock(mutex_);
-    return written_;
-  }();
   size_t done = 0;
   while (done < size) {
-    ssize_t n = ::pwrite(fd_, data + done, size - done, offset);
+    ssize_t n = ::pwrite(fd_, data + done, size - done, file_end_);
     if (n < 0) {
       if (errno == EINTR) continue;
       return FileError("writing", path_, errno);
     }
     done += n;
-    offset += n;
+    file_end_ += n;
     std::lock_guard lock(mutex_);
-    written_ += n;
+    written_ = file_end_ - start_;
   }
   return StartWriteback(on_writer);
 }
 
 absl::Status UploadPipeline::StartWriteback(bool on_writer) {
-  const int64_t end = start_ + [&] {
-    std::lock_guard lock(mutex_);
-    return written_;
-  }();
-  if (writeback_from_ < 0) writeback_from_ = settled_to_ = flushed_to_ = start_;
+  const int64_t end = file_end_;
   if (end - writeback_from_ < kWritebackStepBytes) return absl::OkStatus();
   // Hints: if one fails, the caller's fdatasync still writes everything.
   ::sync_file_range(fd_, writeback_from_, end - writeback_from_, SYNC_FILE_RANGE_WRITE);

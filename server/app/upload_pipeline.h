@@ -92,8 +92,9 @@ class UploadPipeline {
   bool flush_pending_ = false;  // the writer asked the flusher for an fdatasync
   absl::Status error_;  // the first write error
   int64_t written_ = 0;  // guarded by mutex_ once the threads run
-  // Writer thread only (or inline before the threads start).
-  int64_t writeback_from_ = -1, settled_to_ = -1, flushed_to_ = -1;
+  // Writer thread only (or inline before the threads start): the file offset written up to,
+  // and up to which writeback was started, has finished, and was flushed.
+  int64_t file_end_, writeback_from_, settled_to_, flushed_to_;
   std::thread hash_thread_, write_thread_, flush_thread_;
 };
 
