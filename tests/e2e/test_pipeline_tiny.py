@@ -114,11 +114,29 @@ class PipelineTinyTest(unittest.TestCase):
                           "terrestrial_images_with_15_aerial_ties":
                               self.summary["terrestrial_images_with_15_aerial_ties"]}))
         # Regression guards: the aerial block within one GSD, the MMS block (whose GNSS is
-        # metres off) at least 4x closer to the truth than its GNSS.
+        # metres off) at least 10x closer to the truth than its GNSS: the cross-platform links
+        # do that (0.11-0.12 m of 2.8 m measured; 0.17-0.48 m without them).
         self.assertLessEqual(final["aerial"]["center_rmse_m"], self.aerial_gsd_m, final["aerial"])
         self.assertLessEqual(final["aerial"]["rotation_rmse_deg"], 0.05, final["aerial"])
-        self.assertLessEqual(4 * final["mms"]["center_rmse_m"], initial["mms"]["center_rmse_m"],
+        self.assertLessEqual(10 * final["mms"]["center_rmse_m"], initial["mms"]["center_rmse_m"],
                              (final["mms"], initial["mms"]))
+
+    def test_cross_platform_links(self):
+        self.assertIsNotNone(self.summary, self.log[-4000:])
+        surface = self.summary["aerial_surface"]
+        # Every aerial image of tiny has a neighbour from another station.
+        self.assertEqual(surface["images"], self.summary["registered_by_platform"]["aerial"],
+                         surface)
+        self.assertGreater(surface["points"], 100000, surface)
+        cross = self.summary["cross"]
+        print(json.dumps({"cross_linked_images": cross["linked_images"],
+                          "cross_links": cross["total_links"],
+                          "cross_seconds": cross["seconds"],
+                          "terrestrial_images_with_15_aerial_ties":
+                              self.summary["terrestrial_images_with_15_aerial_ties"]}))
+        # 6-8 images with 200-250 links measured; the joint adjustment keeps most of them.
+        self.assertGreaterEqual(cross["linked_images"], 3, cross["linked_images"])
+        self.assertGreater(self.summary["cross_links"], 100, self.summary["cross_links"])
 
 
     def test_glb_passes_the_khronos_validator(self):

@@ -36,6 +36,8 @@ int main(int argc, char** argv) {
   app.add_flag("--contact-sheet", so.contact_sheet, "also write contact_sheet.png");
   app.add_option("--spp", so.samples_per_pixel, "samples per pixel (square numbers: 4, 9, ...)")
       ->check(CLI::Range(1, 64));
+  app.add_option("--aerial-resolution", so.aerial_resolution_scale,
+                 "aerial image size and focal length times this (same footprint, finer GSD)");
   app.add_option("--jpeg-quality", so.jpeg_quality, "JPEG quality")->check(CLI::Range(50, 100));
   app.add_option("--io-error", so.io_error_scale,
                  "scale of the calibration error of the block's IO (0 = true IO)")

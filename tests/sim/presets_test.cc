@@ -8,12 +8,13 @@
 namespace citymesh::sim::testing {
 namespace {
 
-SimulateSummary DryRun(const std::string& preset) {
+SimulateSummary DryRun(const std::string& preset, double aerial_resolution_scale = 1.0) {
   SimulateOptions o;
   o.preset = preset;
   o.seed = 1;
   o.dry_run = true;
   o.quiet = true;
+  o.aerial_resolution_scale = aerial_resolution_scale;
   return Simulate(o);
 }
 
@@ -41,6 +42,18 @@ TEST(Presets, TinyAndSmallObserveMostTargets) {
     EXPECT_GE(s.gcps_observed, s.gcps / 2) << preset;
     EXPECT_LE(s.gcps_observed, s.gcps) << preset;
   }
+}
+
+TEST(Presets, AerialResolutionKeepsThePlanAndResolvesMoreTargets) {
+  // Same footprint, twice the pixels: the same images, and targets of twice the pixel size.
+  const SimulateSummary base = DryRun("tiny"), fine = DryRun("tiny", 2.0);
+  EXPECT_EQ(fine.images, base.images);
+  EXPECT_EQ(fine.aerial, base.aerial);
+  EXPECT_GE(fine.gcps_observed, base.gcps_observed);
+  SimulateOptions bad;
+  bad.dry_run = true;
+  bad.aerial_resolution_scale = 10;
+  EXPECT_THROW(bad.Check(), std::invalid_argument);
 }
 
 }  // namespace

@@ -40,6 +40,8 @@ void SimulateOptions::Check() const {
   if (jpeg_quality < 50 || jpeg_quality > 100)
     throw std::invalid_argument("--jpeg-quality must be in 50..100");
   if (io_error_scale < 0) throw std::invalid_argument("--io-error must be >= 0");
+  if (!(aerial_resolution_scale >= 0.25 && aerial_resolution_scale <= 4))
+    throw std::invalid_argument("--aerial-resolution must be in 0.25..4");
   if (!(gcp_pixel_sigma > 0)) throw std::invalid_argument("gcp_pixel_sigma must be > 0");
   if (!(gcp_survey_sigma_m > 0)) throw std::invalid_argument("gcp_survey_sigma_m must be > 0");
   gnss.Check();
@@ -287,8 +289,14 @@ SimulateSummary Simulate(const SimulateOptions& opt) {
   Scene scene = external ? SceneFromMesh(opt.scene_file)
                          : BuildScene(PresetSceneConfig(opt.preset), opt.seed);
   // An external scene's plan adds its GCP targets to the geometry, so it comes before the BVH.
-  const Preset preset = external ? MakeExternalPreset(opt.preset, &scene, opt.paths_file)
-                                 : MakePreset(opt.preset, scene);
+  Preset preset = external ? MakeExternalPreset(opt.preset, &scene, opt.paths_file)
+                           : MakePreset(opt.preset, scene);
+  if (opt.aerial_resolution_scale != 1.0) {
+    const double f = opt.aerial_resolution_scale;
+    preset.aerial.width = static_cast<int>(std::lround(preset.aerial.width * f));
+    preset.aerial.height = static_cast<int>(std::lround(preset.aerial.height * f));
+    preset.aerial.fx *= f;
+  }
   const Tracer tracer(scene);
   Survey survey = PlanSurvey(scene, preset.aerial, preset.mms, preset.backpack, opt.seed);
   for (Sensor& s : survey.sensors) s.k = Rounded(s.k);

@@ -20,6 +20,9 @@ struct SimulateOptions {
   int samples_per_pixel = 4;  // rounded to a square number (2x2, 3x3, ...)
   int jpeg_quality = 92;
   double io_error_scale = 1.0;  // calibration error of the block's IO vs truth (0 = exact)
+  // Aerial image size and focal length times this (same footprint, GSD / this): resolution
+  // studies, e.g. the aerial↔terrestrial linking against the GSD ratio.
+  double aerial_resolution_scale = 1.0;
   double gcp_pixel_sigma = 0.3;
   double gcp_survey_sigma_m = 0.01;
   GnssOptions gnss;

@@ -114,8 +114,8 @@ absl::StatusOr<EqualizeSummary> RunEqualize(const EqualizeOptions& options,
   if (!options.enabled) return summary;
   const size_t nv = model.views.size();
   auto terrestrial = [&](int v) { return model.views[v].platform != api::Platform::kAerial; };
-  // Surface points both groups see. The aerial and terrestrial blocks are adjusted apart by
-  // default (sfm cross_platform false), so few points are tied across them: a point counts as
+  // Surface points both groups see. Few tie points join the aerial and terrestrial blocks (the
+  // sfm stage's cross-platform links reach a few MMS images on tiny): a point counts as
   // seen by a view when it projects inside it in front of the view's nearest sparse surface
   // (coarse z-buffer of every sparse point, as select's occlusion test).
   constexpr int kCell = 8;

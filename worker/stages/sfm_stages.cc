@@ -1,5 +1,6 @@
 // Stage adapters of the structure-from-motion stages (features, match, sfm): job options →
 // Options, task directory → Inputs, summary → DIR/outputs/<stage>.json and the task summary.
+#include <cstdlib>
 #include <iostream>
 
 #include "absl/strings/str_cat.h"
@@ -74,6 +75,9 @@ absl::StatusOr<nlohmann::json> RunSfmStage(const core::StageContext& context) {
                           .Read("min_image_observations", &options.min_image_observations)
                           .Read("min_registered_fraction", &options.min_registered_fraction)
                           .Read("cross_platform", &options.cross_platform)
+                          .Read("cross_dsm_cell_m", &options.cross.dsm_cell_m)
+                          .Read("cross_dsm_percentile", &options.cross.dsm_percentile)
+                          .Read("cross_dense_neighbors", &options.aerial_surface.max_neighbors)
                           .Read("rig_constraint", &options.bundle.rig_constraint)
                           .Read("use_pose_priors", &options.bundle.use_pose_priors)
                           .Read("use_control_points", &options.bundle.use_control_points)
@@ -85,6 +89,10 @@ absl::StatusOr<nlohmann::json> RunSfmStage(const core::StageContext& context) {
                           .Read("check_prior_frame", &options.georeference.check_prior_frame)
                           .Finish();
   if (!read.ok()) return read;
+  // Development: the cross matcher's synthetic views and surface go to this existing folder.
+  if (const char* debug = std::getenv("CITYMESH_CROSS_DEBUG_DIR"); debug && *debug) {
+    options.cross.debug_dir = debug;
+  }
   if (absl::Status s = options.Check(); !s.ok()) return absl::InvalidArgumentError(s.message());
   absl::StatusOr<api::Block> block = ReadTaskBlock(context.dir);
   if (!block.ok()) return block.status();

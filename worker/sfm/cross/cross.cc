@@ -3,12 +3,14 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <fstream>
 #include <map>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/features2d.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <optional>
 #include <string>
 #include <unordered_map>
 
@@ -129,18 +131,23 @@ class CrossMatcher {
     return it->second;
   }
 
+  // Where the ray of a terrestrial pixel meets the surface.
+  std::optional<Eigen::Vector3d> TerrestrialHit(int terrestrial, const Eigen::Vector2d& px) const {
+    const Pose& pose = in_.poses[terrestrial];
+    return dsm_.CastRay(pose.center, WorldRayFromPixel(IntrinsicsOf(terrestrial), pose, px),
+                        options_.max_range_m);
+  }
+
   // Rays of a coarse pixel grid onto the surface.
   std::vector<SurfaceSample> SampleSurface(int image, const cv::Mat& mask) const {
     const Intrinsics& k = IntrinsicsOf(image);
-    const Pose& pose = in_.poses[image];
     std::vector<SurfaceSample> samples;
     constexpr int kCols = 16, kRows = 12;
     for (int r = 0; r < kRows; ++r) {
       for (int c = 0; c < kCols; ++c) {
         const Eigen::Vector2d px((c + 0.5) * k.width / kCols, (r + 0.5) * k.height / kRows);
         if (!MaskValid(mask, px)) continue;
-        const auto hit =
-            dsm_.CastRay(pose.center, WorldRayFromPixel(k, pose, px), options_.max_range_m);
+        const auto hit = TerrestrialHit(image, px);
         if (hit) samples.push_back({px, *hit});
       }
     }
@@ -190,8 +197,6 @@ class CrossMatcher {
   // Aerial px per terrestrial px on the surface seen by both (median of local Jacobians).
   std::optional<double> AerialPxPerTerrestrialPx(int terrestrial, int aerial,
                                                  const std::vector<SurfaceSample>& samples) const {
-    const Intrinsics& k = IntrinsicsOf(terrestrial);
-    const Pose& pose = in_.poses[terrestrial];
     std::vector<double> scales;
     constexpr double kStepPx = 3.0;
     for (const auto& s : samples) {
@@ -202,8 +207,7 @@ class CrossMatcher {
       for (int axis = 0; axis < 2 && ok; ++axis) {
         Eigen::Vector2d px = s.pixel;
         px[axis] += kStepPx;
-        const auto hit =
-            dsm_.CastRay(pose.center, WorldRayFromPixel(k, pose, px), options_.max_range_m);
+        const auto hit = TerrestrialHit(terrestrial, px);
         if (!hit || (*hit - s.point_m).norm() > 2 * dsm_.cell_m()) {
           ok = false;
           break;
@@ -223,7 +227,6 @@ class CrossMatcher {
 
   SyntheticView Render(int terrestrial, int aerial, double scale) {
     const Intrinsics& k = IntrinsicsOf(terrestrial);
-    const Pose& pose = in_.poses[terrestrial];
     const LoadedImage& a = Aerial(aerial);
     SyntheticView view;
     view.scale = scale;
@@ -235,8 +238,7 @@ class CrossMatcher {
     for (int y = 0; y < h; ++y) {
       for (int x = 0; x < w; ++x) {
         const Eigen::Vector2d px((x + 0.5) / scale, (y + 0.5) / scale);
-        const auto hit =
-            dsm_.CastRay(pose.center, WorldRayFromPixel(k, pose, px), options_.max_range_m);
+        const auto hit = TerrestrialHit(terrestrial, px);
         if (!hit) continue;
         const auto apx = SeenBy(aerial, *hit, a.mask);
         if (!apx) continue;
@@ -701,6 +703,11 @@ absl::Status CrossMatchOptions::Check() const {
   if (!(aerial_merge_px >= 0)) return bad("aerial_merge_px", "must be >= 0");
   if (min_pair_links < 5) return bad("min_pair_links", "must be >= 5 (essential matrix)");
   if (min_links < 1) return bad("min_links", "must be >= 1");
+  if (!(dsm_repair.spike_m >= 0)) return bad("dsm_repair.spike_m", "must be >= 0 (0 = off)");
+  if (!(dsm_repair.ground_cell_m > 0)) return bad("dsm_repair.ground_cell_m", "must be > 0");
+  if (!(dsm_repair.ground_percentile >= 0 && dsm_repair.ground_percentile <= 1)) {
+    return bad("dsm_repair.ground_percentile", "must be 0..1");
+  }
   return absl::OkStatus();
 }
 
@@ -751,7 +758,10 @@ absl::StatusOr<CrossMatchSummary> RunCrossMatch(const CrossMatchOptions& options
           absl::StrCat("cross: candidate (", t, ", ", a, ") is not a pair of image indices"));
     }
   }
-  auto dsm = Dsm::Build(in.aerial_points, options.dsm_cell_m, options.dsm_percentile);
+  auto dsm = options.repair_dsm
+                 ? Dsm::BuildRepaired(in.aerial_points, in.terrestrial_points, options.dsm_cell_m,
+                                      options.dsm_percentile, options.dsm_repair)
+                 : Dsm::Build(in.aerial_points, options.dsm_cell_m, options.dsm_percentile);
   if (!dsm.ok()) return dsm.status();
 
   if (!options.debug_dir.empty()) {
@@ -768,6 +778,12 @@ absl::StatusOr<CrossMatchSummary> RunCrossMatch(const CrossMatchOptions& options
       }
     }
     cv::imwrite((options.debug_dir / "dsm.png").string(), heights);
+    std::ofstream xyz(options.debug_dir / "surface_points.xyz");
+    for (const auto& p : in.aerial_points) xyz << p.x() << " " << p.y() << " " << p.z() << "\n";
+    std::ofstream terrestrial_xyz(options.debug_dir / "terrestrial_points.xyz");
+    for (const auto& p : in.terrestrial_points) {
+      terrestrial_xyz << p.x() << " " << p.y() << " " << p.z() << "\n";
+    }
   }
   CrossMatchSummary summary;
   std::vector<int> terrestrial;

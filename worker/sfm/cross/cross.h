@@ -27,6 +27,7 @@
 #include "absl/status/statusor.h"
 #include "api/block.h"
 #include "worker/core/progress.h"
+#include "worker/sfm/cross/dsm.h"
 #include "worker/sfm/model/camera.h"
 #include "worker/sfm/model/features_io.h"
 #include "worker/sfm/model/matches_io.h"
@@ -35,9 +36,17 @@ namespace citymesh::sfm::cross {
 
 struct CrossMatchOptions {
   // Surface: DSM cell size and the per-cell height percentile (1 = highest point, so a cell that
-  // holds roof and façade points takes the roof and the façade becomes its edge).
-  double dsm_cell_m = 0.5;
-  double dsm_percentile = 1.0;
+  // holds roof and façade points takes the roof and the façade becomes its edge). The median of
+  // 1 m cells, because the aerial cloud is the dense one of the sfm stage (aerial_surface.h),
+  // whose SGM noise and parked cars the highest point would keep; with the sparse tie points
+  // alone the repair below has more to do. Measured on tiny seed 7, true terrestrial poses
+  // (sfm-cross-probe): 0.5 m / highest 0 images linked, 1 m / median 1, repaired 3.
+  double dsm_cell_m = 1.0;
+  double dsm_percentile = 0.5;
+  // Stray cells removed and the streets put at the terrestrial ground (Dsm::BuildRepaired);
+  // off = Dsm::Build.
+  bool repair_dsm = true;
+  Dsm::RepairOptions dsm_repair = {.spike_m = 1.0, .ground_cell_m = 4.0, .ground_percentile = 0.2};
   // Rays beyond this range find no surface (far streets are too oblique to match anyway).
   double max_range_m = 120.0;
 
@@ -115,6 +124,9 @@ struct CrossMatchInputs {
   std::vector<bool> usable;            // per image: registered in its own block
   Eigen::Vector3d origin = Eigen::Vector3d::Zero();  // local frame = block CRS − origin
   std::vector<Eigen::Vector3d> aerial_points;        // sparse aerial cloud, local frame, metres
+  // The terrestrial block's tie points (local frame, off by that block's error): the ground of
+  // the DSM's streets.
+  std::vector<Eigen::Vector3d> terrestrial_points;
   // (terrestrial image, aerial image) pairs to try; empty = chosen by RunCrossMatch.
   std::vector<std::pair<int, int>> candidates;
 };

@@ -113,9 +113,10 @@ double RayDistance(const Eigen::Vector3d& ca, const Eigen::Vector3d& da, const E
 
 int main(int argc, char** argv) {
   CLI::App app{"Cross matcher probe on a simulated block with truth"};
-  std::string block_dir, terrestrial_mode = "block", debug_dir, json_out;
+  std::string block_dir, terrestrial_mode = "block", debug_dir, json_out, points_file;
   int limit = 0, stride = 1;
   double margin_m = 40.0;
+  double ground_noise_m = 0.1;
   double density = 1.0, noise_m = 0.05, perturb_m = 1.0, perturb_deg = 1.0, tolerance_gsd = 2.0;
   cm::sfm::cross::CrossMatchOptions options;
   app.add_option("--block", block_dir, "simulated block folder")->required();
@@ -123,6 +124,10 @@ int main(int argc, char** argv) {
   app.add_option("--limit", limit, "at most this many terrestrial images (0 = all)");
   app.add_option("--stride", stride, "every n-th terrestrial image");
   app.add_option("--density", density, "aerial points per m² of true surface");
+  app.add_option("--ground-noise-m", ground_noise_m,
+                 "σ of the terrestrial tie points that give the DSM its street level (< 0: none)");
+  app.add_option("--points", points_file,
+                 "aerial cloud from this file instead (x y z per line, block CRS − local origin)");
   app.add_option("--margin-m", margin_m, "aerial points this far around the camera centres");
   app.add_option("--noise-m", noise_m, "σ of the aerial points");
   app.add_option("--perturb-m", perturb_m, "terrestrial centre error for --terrestrial perturb");
@@ -135,6 +140,10 @@ int main(int argc, char** argv) {
   app.add_option("--min-ncc", options.min_ncc);
   app.add_option("--ratio", options.ratio);
   app.add_option("--cell", options.dsm_cell_m);
+  app.add_option("--percentile", options.dsm_percentile);
+  app.add_option("--repair-dsm", options.repair_dsm);
+  app.add_option("--spike", options.dsm_repair.spike_m);
+  app.add_option("--ground-cell", options.dsm_repair.ground_cell_m);
   app.add_option("--guided-ncc", options.guided_min_ncc);
   app.add_option("--guided-search", options.guided_search_px);
   app.add_option("--guided-radius", options.guided_radius_px);
@@ -205,26 +214,32 @@ int main(int argc, char** argv) {
     }
   }
 
-  // Keep what at least two aerial cameras see (inside the image, unoccluded), as triangulated
-  // aerial tie points would be.
-  {
-    RTCDevice device = rtcNewDevice(nullptr);
-    RTCScene scene = rtcNewScene(device);
-    RTCGeometry g = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_TRIANGLE);
-    float* v = static_cast<float*>(rtcSetNewGeometryBuffer(
-        g, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, 3 * sizeof(float), vertices.size()));
-    for (size_t i = 0; i < vertices.size(); ++i) {
-      for (int k = 0; k < 3; ++k) v[3 * i + k] = static_cast<float>(vertices[i][k] - origin[k]);
-    }
-    unsigned* fi = static_cast<unsigned*>(rtcSetNewGeometryBuffer(
-        g, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned), faces.size()));
-    for (size_t i = 0; i < faces.size(); ++i) {
-      for (int k = 0; k < 3; ++k) fi[3 * i + k] = static_cast<unsigned>(faces[i][k]);
-    }
-    rtcCommitGeometry(g);
-    rtcAttachGeometry(scene, g);
-    rtcReleaseGeometry(g);
-    rtcCommitScene(scene);
+  // The true surface, for the aerial cloud's visibility and the terrestrial tie points.
+  RTCDevice device = rtcNewDevice(nullptr);
+  RTCScene scene = rtcNewScene(device);
+  RTCGeometry g = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_TRIANGLE);
+  float* v = static_cast<float*>(rtcSetNewGeometryBuffer(
+      g, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, 3 * sizeof(float), vertices.size()));
+  for (size_t i = 0; i < vertices.size(); ++i) {
+    for (int k = 0; k < 3; ++k) v[3 * i + k] = static_cast<float>(vertices[i][k] - origin[k]);
+  }
+  unsigned* fi = static_cast<unsigned*>(rtcSetNewGeometryBuffer(
+      g, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned), faces.size()));
+  for (size_t i = 0; i < faces.size(); ++i) {
+    for (int k = 0; k < 3; ++k) fi[3 * i + k] = static_cast<unsigned>(faces[i][k]);
+  }
+  rtcCommitGeometry(g);
+  rtcAttachGeometry(scene, g);
+  rtcReleaseGeometry(g);
+  rtcCommitScene(scene);
+  if (!points_file.empty()) {
+    points.clear();
+    std::ifstream f(points_file);
+    for (Eigen::Vector3d x; f >> x.x() >> x.y() >> x.z();) points.push_back(x);
+    std::cerr << "aerial points: " << points.size() << " from " << points_file << "\n";
+  } else {
+    // Keep what at least two aerial cameras see (inside the image, unoccluded), as triangulated
+    // aerial tie points would be.
     std::map<std::string, int> truth_sensor;
     for (size_t s = 0; s < truth->sensors.size(); ++s) truth_sensor[truth->sensors[s].id] = s;
     std::vector<Eigen::Vector3d> visible;
@@ -258,8 +273,6 @@ int main(int argc, char** argv) {
       }
       if (seen >= 2) visible.push_back(x);
     }
-    rtcReleaseScene(scene);
-    rtcReleaseDevice(device);
     std::cerr << "aerial points: " << visible.size() << " of " << points.size() << " visible\n";
     points.swap(visible);
   }
@@ -274,6 +287,7 @@ int main(int argc, char** argv) {
                                       .usable = {},
                                       .origin = origin,
                                       .aerial_points = points,
+                                      .terrestrial_points = {},
                                       .candidates = {}};
   for (const auto& s : truth->sensors) in.intrinsics.push_back(sfm::Intrinsics::FromSensor(s));
   std::vector<sfm::Pose> truth_poses;
@@ -319,6 +333,34 @@ int main(int argc, char** argv) {
             {static_cast<float>(p.x()), static_cast<float>(p.y()), kp.size, kp.angle});
       }
       features[i].descriptors.assign(kps.size() * 128, 0);
+      // Terrestrial tie points as the terrestrial block would triangulate them: the true
+      // surface point of every keypoint, with noise (in the true frame, as the poses here).
+      if (ground_noise_m >= 0) {
+        const sfm::Pose& tp = truth_poses.back();
+        for (const auto& f : features[i].keypoints) {
+          const Eigen::Vector2d px(f.x, f.y);
+          const Eigen::Vector3d dir = sfm::WorldRayFromPixel(k, tp, px);
+          RTCIntersectContext ctx;
+          rtcInitIntersectContext(&ctx);
+          RTCRayHit rh;
+          rh.ray.org_x = static_cast<float>(tp.center.x());
+          rh.ray.org_y = static_cast<float>(tp.center.y());
+          rh.ray.org_z = static_cast<float>(tp.center.z());
+          rh.ray.dir_x = static_cast<float>(dir.x());
+          rh.ray.dir_y = static_cast<float>(dir.y());
+          rh.ray.dir_z = static_cast<float>(dir.z());
+          rh.ray.tnear = 0.01f;
+          rh.ray.tfar = 500.0f;
+          rh.ray.mask = 0xffffffff;
+          rh.ray.flags = 0;
+          rh.ray.time = 0;
+          rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+          rtcIntersect1(scene, &ctx, &rh);
+          if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) continue;
+          const Eigen::Vector3d noise(gauss(prng), gauss(prng), gauss(prng));
+          in.terrestrial_points.push_back(tp.center + rh.ray.tfar * dir + ground_noise_m * noise);
+        }
+      }
       feature_seconds +=
           std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     }
@@ -398,6 +440,8 @@ int main(int argc, char** argv) {
   }
   report["images_with_min_links_correct"] = correct_linked;
   std::cout << report.dump(1) << "\n";
+  rtcReleaseScene(scene);
+  rtcReleaseDevice(device);
   if (!json_out.empty()) {
     nlohmann::json full = summary->ToJson();
     for (auto& e : full["images"]) {

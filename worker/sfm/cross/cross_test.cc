@@ -177,6 +177,9 @@ TEST(CrossMatchOptions, NamesTheBadField) {
   const auto status = options.Check();
   EXPECT_FALSE(status.ok());
   EXPECT_NE(status.message().find("ratio"), std::string::npos);
+  CrossMatchOptions repair;
+  repair.dsm_repair.ground_percentile = 2;
+  EXPECT_NE(repair.Check().message().find("dsm_repair.ground_percentile"), std::string::npos);
 }
 
 TEST(Dsm, RayFindsTheFacadeWithinACell) {
@@ -196,6 +199,62 @@ TEST(Dsm, RayFindsTheFacadeWithinACell) {
   EXPECT_TRUE(dsm->Visible(*hit, {10, -40, 50}));
   EXPECT_FALSE(dsm->Visible(*hit, {10, 60, 30}));
   EXPECT_FALSE(Dsm::Build({}, 0.5).ok());
+}
+
+// A sparse aerial cloud as the tie points of a small block give it: two roofs 20 m high at
+// x < 10 and x > 30, a street between them with no point, and one mismatch 15 m above the street.
+std::vector<Eigen::Vector3d> SparseRoofsAndStray() {
+  std::vector<Eigen::Vector3d> points;
+  for (double y = 0; y <= 40; y += 1.5) {
+    for (double x = 0; x <= 40; x += 1.5) {
+      if (x < 10 || x > 30) points.push_back({x, y, 20.0});
+    }
+  }
+  points.push_back({21.3, 21.3, 15.0});  // the mismatch, alone in the street
+  return points;
+}
+
+TEST(Dsm, RepairedPutsTheStreetAtTheTerrestrialGround) {
+  const auto aerial = SparseRoofsAndStray();
+  // Without the repair the street between the roofs is filled at roof height and the stray point
+  // stands in it.
+  auto plain = Dsm::Build(aerial, 1.0, 0.5);
+  ASSERT_TRUE(plain.ok()) << plain.status();
+  EXPECT_GT(*plain->HeightAt(21.5, 21.5), 14.0);
+  EXPECT_GT(*plain->HeightAt(20.5, 5.5), 14.0);
+  // The terrestrial block's road points, 0.3 m off (its own error), put the street at the ground;
+  // the stray cell is gone, the roofs stay.
+  std::vector<Eigen::Vector3d> road;
+  for (double y = 0; y <= 40; y += 0.5) {
+    for (double x = 12; x <= 28; x += 0.5) road.push_back({x + 0.3, y, 0.3});
+  }
+  auto repaired = Dsm::BuildRepaired(aerial, road, 1.0, 0.5, Dsm::RepairOptions{});
+  ASSERT_TRUE(repaired.ok()) << repaired.status();
+  EXPECT_NEAR(*repaired->HeightAt(21.5, 21.5), 0.3, 1e-6);
+  EXPECT_NEAR(*repaired->HeightAt(20.5, 5.5), 0.3, 1e-6);
+  EXPECT_NEAR(*repaired->HeightAt(4.5, 20.5), 20.0, 1e-6);
+  EXPECT_NEAR(*repaired->HeightAt(35.5, 20.5), 20.0, 1e-6);
+  // A camera in the street now sees the façade ahead of it (the first roof points are at
+  // x = 31.5), not a wall of roof around it.
+  const auto hit = repaired->CastRay({20, 20, 2}, Eigen::Vector3d(1, 0, 0), 100);
+  ASSERT_TRUE(hit.has_value());
+  EXPECT_NEAR(hit->x(), 31.5, 1.0);
+}
+
+TEST(Dsm, RepairedWithoutGroundStillDropsStrayCells) {
+  auto aerial = SparseRoofsAndStray();
+  // Street-level points (road marks) that the stray point stands above.
+  for (double y = 0; y <= 40; y += 2) {
+    for (double x = 12; x <= 28; x += 2) aerial.push_back({x, y, 0.0});
+  }
+  auto plain = Dsm::Build(aerial, 1.0, 0.5);
+  ASSERT_TRUE(plain.ok());
+  EXPECT_NEAR(*plain->HeightAt(21.5, 21.5), 15.0, 1e-6);
+  auto repaired = Dsm::BuildRepaired(aerial, {}, 1.0, 0.5, Dsm::RepairOptions{});
+  ASSERT_TRUE(repaired.ok());
+  EXPECT_LT(*repaired->HeightAt(21.5, 21.5), 1.0);
+  EXPECT_NEAR(*repaired->HeightAt(4.5, 20.5), 20.0, 1e-6);
+  EXPECT_FALSE(Dsm::BuildRepaired({}, {}, 1.0, 0.5, Dsm::RepairOptions{}).ok());
 }
 
 class CrossMatchScene : public ::testing::Test {
@@ -279,6 +338,7 @@ class CrossMatchScene : public ::testing::Test {
                             .usable = std::vector<bool>(block_.images.size(), true),
                             .origin = Eigen::Vector3d::Zero(),
                             .aerial_points = scene_.AerialPoints(1.0, 0.05),
+                            .terrestrial_points = {},
                             .candidates = {}};
   }
 

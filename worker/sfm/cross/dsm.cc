@@ -47,37 +47,138 @@ absl::StatusOr<Dsm> Dsm::Build(const std::vector<Eigen::Vector3d>& points_m, dou
     std::nth_element(zs.begin(), zs.begin() + k, zs.end());
     dsm.z_m_[i] = zs[k];
   }
-  // Fill holes from their lowest filled neighbour, one ring per pass.
+  dsm.FillFromNeighbours(Fill::kLowest);
+  dsm.UpdateRange();
+  return dsm;
+}
+
+void Dsm::FillFromNeighbours(Fill rule) {
+  std::vector<float> around;
   for (bool changed = true; changed;) {
     changed = false;
-    std::vector<float> next = dsm.z_m_;
-    for (int y = 0; y < dsm.ny_; ++y) {
-      for (int x = 0; x < dsm.nx_; ++x) {
-        const size_t i = static_cast<size_t>(y) * dsm.nx_ + x;
-        if (!std::isnan(dsm.z_m_[i])) continue;
-        float best = std::numeric_limits<float>::infinity();
+    std::vector<float> next = z_m_;
+    for (int y = 0; y < ny_; ++y) {
+      for (int x = 0; x < nx_; ++x) {
+        const size_t i = static_cast<size_t>(y) * nx_ + x;
+        if (!std::isnan(z_m_[i])) continue;
+        around.clear();
         for (int dy = -1; dy <= 1; ++dy) {
           for (int dx = -1; dx <= 1; ++dx) {
             const int xx = x + dx, yy = y + dy;
-            if (xx < 0 || yy < 0 || xx >= dsm.nx_ || yy >= dsm.ny_) continue;
-            const float z = dsm.z_m_[static_cast<size_t>(yy) * dsm.nx_ + xx];
-            if (!std::isnan(z)) best = std::min(best, z);
+            if (xx < 0 || yy < 0 || xx >= nx_ || yy >= ny_) continue;
+            const float z = z_m_[static_cast<size_t>(yy) * nx_ + xx];
+            if (!std::isnan(z)) around.push_back(z);
           }
         }
-        if (std::isfinite(best)) {
-          next[i] = best;
-          changed = true;
+        if (around.empty()) continue;
+        if (rule == Fill::kLowest) {
+          next[i] = *std::min_element(around.begin(), around.end());
+        } else {
+          std::nth_element(around.begin(), around.begin() + around.size() / 2, around.end());
+          next[i] = around[around.size() / 2];
+        }
+        changed = true;
+      }
+    }
+    z_m_.swap(next);
+  }
+}
+
+void Dsm::UpdateRange() {
+  min_z_ = std::numeric_limits<double>::infinity();
+  max_z_ = -std::numeric_limits<double>::infinity();
+  for (float z : z_m_) {
+    min_z_ = std::min<double>(min_z_, z);
+    max_z_ = std::max<double>(max_z_, z);
+  }
+}
+
+absl::StatusOr<Dsm> Dsm::BuildRepaired(const std::vector<Eigen::Vector3d>& points_m,
+                                       const std::vector<Eigen::Vector3d>& ground_points_m,
+                                       double cell_m, double percentile,
+                                       const RepairOptions& repair, double margin_m) {
+  // The raster of the aerial points, holes left open: Build fills them, so build it over the
+  // points and re-read which cells had points.
+  absl::StatusOr<Dsm> built = Build(points_m, cell_m, percentile, margin_m);
+  if (!built.ok()) return built.status();
+  Dsm dsm = std::move(*built);
+  const float kEmpty = std::numeric_limits<float>::quiet_NaN();
+  const size_t cells = static_cast<size_t>(dsm.nx_) * dsm.ny_;
+  std::vector<char> has_points(cells, 0);
+  for (const auto& p : points_m) {
+    const int ix = static_cast<int>((p.x() - dsm.min_xy_m_.x()) / cell_m);
+    const int iy = static_cast<int>((p.y() - dsm.min_xy_m_.y()) / cell_m);
+    has_points[static_cast<size_t>(iy) * dsm.nx_ + ix] = 1;
+  }
+  for (size_t i = 0; i < cells; ++i) {
+    if (!has_points[i]) dsm.z_m_[i] = kEmpty;
+  }
+  // Spikes: above the median of the filled cells around by more than spike_m.
+  if (repair.spike_m > 0) {
+    std::vector<float> next = dsm.z_m_;
+    std::vector<float> around;
+    for (int y = 0; y < dsm.ny_; ++y) {
+      for (int x = 0; x < dsm.nx_; ++x) {
+        const float z = dsm.z_m_[static_cast<size_t>(y) * dsm.nx_ + x];
+        if (std::isnan(z)) continue;
+        around.clear();
+        for (int dy = -2; dy <= 2; ++dy) {
+          for (int dx = -2; dx <= 2; ++dx) {
+            const int xx = x + dx, yy = y + dy;
+            if (xx < 0 || yy < 0 || xx >= dsm.nx_ || yy >= dsm.ny_) continue;
+            const float zz = dsm.z_m_[static_cast<size_t>(yy) * dsm.nx_ + xx];
+            if (!std::isnan(zz)) around.push_back(zz);
+          }
+        }
+        std::nth_element(around.begin(), around.begin() + around.size() / 2, around.end());
+        // A cell alone in its window is one stray point: not a surface either.
+        if (around.size() == 1 || z > around[around.size() / 2] + repair.spike_m) {
+          next[static_cast<size_t>(y) * dsm.nx_ + x] = kEmpty;
         }
       }
     }
     dsm.z_m_.swap(next);
   }
-  dsm.min_z_ = std::numeric_limits<double>::infinity();
-  dsm.max_z_ = -std::numeric_limits<double>::infinity();
-  for (float z : dsm.z_m_) {
-    dsm.min_z_ = std::min<double>(dsm.min_z_, z);
-    dsm.max_z_ = std::max<double>(dsm.max_z_, z);
+  // The ground from the terrestrial points, on a coarse grid over the same area.
+  if (!ground_points_m.empty() && repair.ground_cell_m > 0) {
+    const int gx = static_cast<int>(std::ceil(dsm.nx_ * cell_m / repair.ground_cell_m)) + 1;
+    const int gy = static_cast<int>(std::ceil(dsm.ny_ * cell_m / repair.ground_cell_m)) + 1;
+    std::vector<std::vector<float>> per_cell(static_cast<size_t>(gx) * gy);
+    for (const auto& p : ground_points_m) {
+      const double fx = (p.x() - dsm.min_xy_m_.x()) / repair.ground_cell_m;
+      const double fy = (p.y() - dsm.min_xy_m_.y()) / repair.ground_cell_m;
+      if (fx < 0 || fy < 0 || fx >= gx || fy >= gy) continue;
+      per_cell[static_cast<size_t>(fy) * gx + static_cast<size_t>(fx)].push_back(
+          static_cast<float>(p.z()));
+    }
+    Dsm ground;
+    ground.nx_ = gx;
+    ground.ny_ = gy;
+    ground.z_m_.assign(per_cell.size(), kEmpty);
+    for (size_t i = 0; i < per_cell.size(); ++i) {
+      auto& zs = per_cell[i];
+      if (zs.size() < 3) continue;
+      const size_t k = static_cast<size_t>(repair.ground_percentile * (zs.size() - 1));
+      std::nth_element(zs.begin(), zs.begin() + k, zs.end());
+      ground.z_m_[i] = zs[k];
+    }
+    {
+      for (int y = 0; y < dsm.ny_; ++y) {
+        for (int x = 0; x < dsm.nx_; ++x) {
+          float& z = dsm.z_m_[static_cast<size_t>(y) * dsm.nx_ + x];
+          const int cx = static_cast<int>((x + 0.5) * cell_m / repair.ground_cell_m);
+          const int cy = static_cast<int>((y + 0.5) * cell_m / repair.ground_cell_m);
+          const float g =
+              ground.z_m_[static_cast<size_t>(std::min(cy, gy - 1)) * gx + std::min(cx, gx - 1)];
+          // Empty cells take the ground; so does an aerial cell below it (a mismatch under the
+          // street).
+          if (!std::isnan(g) && (std::isnan(z) || z < g)) z = g;
+        }
+      }
+    }
   }
+  dsm.FillFromNeighbours(Fill::kMedian);
+  dsm.UpdateRange();
   return dsm;
 }
 

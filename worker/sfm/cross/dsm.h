@@ -21,6 +21,25 @@ class Dsm {
   static absl::StatusOr<Dsm> Build(const std::vector<Eigen::Vector3d>& points_m, double cell_m,
                                    double percentile = 1.0, double margin_m = 5.0);
 
+  // The same from a sparse aerial cloud, which holds roofs, a few road marks and mismatches
+  // metres above the street, with two repairs:
+  //  - a cell more than spike_m above the median of the filled cells within 2 cells, or alone
+  //    among them, is emptied (a mismatch in a street; a roof edge keeps its roof neighbours);
+  //  - empty cells take the ground where `ground_points` (the terrestrial block's tie points,
+  //    mostly road) give one: the ground_percentile of the points within ground_cell_m cells
+  //    with at least 3 of them (not under roofs, where no terrestrial point is); elsewhere the
+  //    rule above, but with the median of the neighbours.
+  // Without ground points a street between two roofs would be filled at roof height.
+  struct RepairOptions {
+    double spike_m = 3.0;
+    double ground_cell_m = 4.0;
+    double ground_percentile = 0.2;
+  };
+  static absl::StatusOr<Dsm> BuildRepaired(const std::vector<Eigen::Vector3d>& points_m,
+                                           const std::vector<Eigen::Vector3d>& ground_points_m,
+                                           double cell_m, double percentile,
+                                           const RepairOptions& repair, double margin_m = 5.0);
+
   // Height of the cell under (x, y), nullopt outside the raster.
   std::optional<double> HeightAt(double x_m, double y_m) const;
 
@@ -46,6 +65,11 @@ class Dsm {
   std::optional<double> FirstHit(const Eigen::Vector3d& origin_m, const Eigen::Vector3d& dir,
                                  double t_begin, double t_end, bool skip_inside) const;
   bool Below(const Eigen::Vector3d& p) const;
+  // Fills NaN cells from their filled 8-neighbours, ring by ring: the lowest of them, or their
+  // median (which keeps a roof whole where a row of its cells got no point).
+  enum class Fill { kLowest, kMedian };
+  void FillFromNeighbours(Fill rule);
+  void UpdateRange();
 
   Eigen::Vector2d min_xy_m_ = Eigen::Vector2d::Zero();
   double cell_m_ = 1.0;

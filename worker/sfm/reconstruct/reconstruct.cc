@@ -442,6 +442,7 @@ absl::Status SfmOptions::Check() const {
                               {"initial_triangulation", initial_triangulation.Check()},
                               {"retriangulation", retriangulation.Check()},
                               {"bundle", bundle.Check()},
+                              {"aerial_surface", aerial_surface.Check()},
                               {"cross", cross.Check()},
                               {"georeference", georeference.Check()}}) {
     if (!status.ok()) {
@@ -491,6 +492,7 @@ nlohmann::json SfmSummary::ToJson() const {
           {"cross_links", cross_links},
           {"terrestrial_images_linked", terrestrial_images_linked},
           {"terrestrial_images_with_15_aerial_ties", terrestrial_images_with_15},
+          {"aerial_surface", aerial_surface},
           {"cross", cross},
           {"alignments", alignments},
           {"steps", steps_json},
@@ -611,7 +613,7 @@ absl::StatusOr<SfmSummary> RunSfm(const SfmOptions& options, const SfmInputs& in
   const bool joint = has_aerial && has_terrestrial;
   if (joint && options.cross_platform) {
     SubProgress cross_progress(progress, 0.5, 0.7);
-    cross_progress.Report(0, "matching terrestrial images against synthetic aerial views");
+    cross_progress.Report(0, "dense aerial surface for the cross-platform matching");
     cross::CrossMatchInputs cross_inputs{.block = block,
                                          .dataset_dir = inputs.dataset_dir,
                                          .intrinsics = {},
@@ -619,6 +621,7 @@ absl::StatusOr<SfmSummary> RunSfm(const SfmOptions& options, const SfmInputs& in
                                          .usable = {},
                                          .origin = Eigen::Vector3d::Zero(),
                                          .aerial_points = {},
+                                         .terrestrial_points = {},
                                          .candidates = {}};
     for (const ReconSensor& s : rec.sensors) cross_inputs.intrinsics.push_back(s.intrinsics);
     for (const ReconImage& image : rec.images) {
@@ -627,8 +630,21 @@ absl::StatusOr<SfmSummary> RunSfm(const SfmOptions& options, const SfmInputs& in
     }
     cross_inputs.origin = rec.origin;
     for (const Point3D& p : aerial_points) cross_inputs.aerial_points.push_back(p.xyz);
+    {
+      SubProgress surface_progress(cross_progress, 0.0, 0.3);
+      AerialSurfaceSummary surface;
+      std::vector<Eigen::Vector3d> dense_points =
+          DenseAerialSurface(options.aerial_surface, block, inputs.dataset_dir, rec, aerial,
+                             aerial_points, surface, surface_progress);
+      cross_inputs.aerial_points.insert(cross_inputs.aerial_points.end(), dense_points.begin(),
+                                        dense_points.end());
+      summary.aerial_surface = surface.ToJson();
+    }
+    // The terrestrial tie points: the streets' ground for the DSM.
+    for (const Point3D& p : terrestrial_points) cross_inputs.terrestrial_points.push_back(p.xyz);
+    SubProgress match_progress(cross_progress, 0.3, 1.0);
     absl::StatusOr<cross::CrossMatchSummary> cross_summary =
-        cross::RunCrossMatch(options.cross, cross_inputs, features, cross_pairs, cross_progress);
+        cross::RunCrossMatch(options.cross, cross_inputs, features, cross_pairs, match_progress);
     if (!cross_summary.ok()) return cross_summary.status();
     summary.cross = cross_summary->ToJson();
     summary.terrestrial_images_linked = cross_summary->linked_images;

@@ -6,8 +6,9 @@
 //  2. terrestrial block alone (MMS + backpack): the same with its (metres-off) priors: internally
 //     consistent, absolutely where GNSS put it;
 //  3. aerial↔terrestrial links by matching against synthetic views of the aerial block
-//     (cross/cross.h), then each connected part of the terrestrial block moved rigidly onto the
-//     aerial rays it is linked to (align.h);
+//     (cross/cross.h) rendered through a DSM of its dense surface (aerial_surface.h), then each
+//     connected part of the terrestrial block moved rigidly onto the aerial rays it is linked
+//     to (align.h);
 //  4. joint adjustment of everything: all tie points, priors weighted by their σ, GCPs, rig
 //     constraint;
 //  5. check points triangulated from their observations (never used above) and their residuals;
@@ -35,6 +36,7 @@
 #include "worker/sfm/adjust/tracks.h"
 #include "worker/sfm/adjust/triangulation.h"
 #include "worker/sfm/cross/cross.h"
+#include "worker/sfm/reconstruct/aerial_surface.h"
 #include "worker/sfm/reconstruct/align.h"
 
 namespace citymesh::sfm {
@@ -55,10 +57,14 @@ struct SfmOptions {
   TriangulationOptions retriangulation = {.max_reprojection_error_px = 4.0, .min_angle_deg = 1.0};
   BundleOptions bundle;  // rig_constraint switched on by default below
 
-  // Step 3. Off by default for now: on the simulator's tiny block it links no terrestrial image
-  // (its 4 aerial stations see the street only in two nadir images) and costs minutes; the blocks
-  // are then tied by their priors and the GCPs both see.
-  bool cross_platform = false;
+  // Step 3. On tiny seed 7 it links 6–8 of the 87 terrestrial images (MMS cameras facing the
+  // street and the façades the obliques see; the alley is hidden from the air) with 200–250
+  // links in about 20 s, and the joint adjustment then brings the MMS block from 0.31–0.48 m to
+  // 0.11–0.12 m of the truth. Off: the blocks are tied only by their priors and the GCPs both see.
+  bool cross_platform = true;
+  // The surface the cross matching renders: the sparse aerial points plus, unless max_neighbors
+  // is 0, the dense points of the aerial images (aerial_surface.h).
+  AerialSurfaceOptions aerial_surface;
   cross::CrossMatchOptions cross;
   RayAlignmentOptions alignment;
   // A terrestrial part needs this many aerial links (with a terrestrial tie point) to be moved.
@@ -117,6 +123,7 @@ struct SfmSummary {
   int terrestrial_images_linked = 0;   // with ≥ cross.min_links links
   int terrestrial_images_with_15 = 0;  // with ≥ 15 inlier tie points to aerial images after BA
   std::vector<SfmStepSummary> steps;
+  nlohmann::json aerial_surface;             // AerialSurfaceSummary::ToJson(), null when skipped
   nlohmann::json cross;                      // cross::CrossMatchSummary::ToJson()
   std::vector<nlohmann::json> alignments;    // per moved terrestrial part
   nlohmann::json georeference;               // GeoreferenceSummary::ToJson(), null when skipped

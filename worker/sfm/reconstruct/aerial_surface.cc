@@ -1,0 +1,161 @@
+#include "worker/sfm/reconstruct/aerial_surface.h"
+
+#include <algorithm>
+#include <chrono>
+#include <map>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <optional>
+
+#include "absl/strings/str_cat.h"
+#include "worker/dense/stereo/dense.h"
+#include "worker/dense/stereo/rectify.h"
+#include "worker/dense/stereo/sgm.h"
+
+namespace citymesh::sfm {
+
+absl::Status AerialSurfaceOptions::Check() const {
+  auto bad = [](std::string_view field, std::string_view rule) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("AerialSurfaceOptions.", std::string(field), ": ", std::string(rule)));
+  };
+  if (max_neighbors < 0) return bad("max_neighbors", "must be >= 0 (0 = off)");
+  if (!(min_baseline_m >= 0)) return bad("min_baseline_m", "must be >= 0");
+  if (min_shared_points < 5) return bad("min_shared_points", "must be >= 5");
+  if (!(grid_scale > 0.05 && grid_scale <= 1)) return bad("grid_scale", "must be in (0.05, 1]");
+  if (stride_px < 1) return bad("stride_px", "must be >= 1");
+  return absl::OkStatus();
+}
+
+nlohmann::json AerialSurfaceSummary::ToJson() const {
+  return {{"images", images},
+          {"pairs", pairs},
+          {"skipped_pairs", skipped},
+          {"points", points},
+          {"seconds", seconds}};
+}
+
+namespace {
+
+struct View {
+  dense::StereoView view;
+  cv::Mat grey, mask;
+};
+
+std::optional<View> LoadScaled(const api::Block& block, const std::filesystem::path& dataset_dir,
+                               const Reconstruction& rec, int image, double scale) {
+  const api::Image& im = block.images[image];
+  const Intrinsics& full = rec.IntrinsicsOf(image);
+  cv::Mat grey = cv::imread((dataset_dir / im.file).string(), cv::IMREAD_GRAYSCALE);
+  if (grey.empty() || grey.cols != full.width || grey.rows != full.height) return std::nullopt;
+  View v;
+  v.view.intrinsics = dense::ScaleIntrinsics(full, scale);
+  v.view.pose = rec.images[image].pose;
+  const cv::Size work(v.view.intrinsics.width, v.view.intrinsics.height);
+  cv::resize(grey, v.grey, work, 0, 0, cv::INTER_AREA);
+  absl::StatusOr<cv::Mat> mask = dense::ReadMask(block, im, dataset_dir, grey.size(), work);
+  if (!mask.ok()) return std::nullopt;
+  v.mask = *mask;
+  return v;
+}
+
+}  // namespace
+
+std::vector<Eigen::Vector3d> DenseAerialSurface(const AerialSurfaceOptions& options,
+                                                const api::Block& block,
+                                                const std::filesystem::path& dataset_dir,
+                                                const Reconstruction& rec,
+                                                const std::vector<bool>& subset,
+                                                const std::vector<Point3D>& points,
+                                                AerialSurfaceSummary& summary, Progress& progress) {
+  const auto start = std::chrono::steady_clock::now();
+  std::vector<Eigen::Vector3d> out;
+  if (options.max_neighbors == 0) return out;
+  const size_t n = rec.images.size();
+  // The tie points of each image, as indices into `points`.
+  std::vector<std::vector<int>> points_of(n);
+  for (size_t p = 0; p < points.size(); ++p) {
+    for (const Observation& o : points[p].track) points_of[o.image].push_back(static_cast<int>(p));
+  }
+  for (auto& v : points_of) std::sort(v.begin(), v.end());
+  std::vector<int> images;
+  for (size_t i = 0; i < n; ++i) {
+    if (subset[i] && rec.images[i].registered && points_of[i].size() >= 5) {
+      images.push_back(static_cast<int>(i));
+    }
+  }
+  const dense::RectifyOptions rectify;
+  dense::SgmOptions sgm;
+  sgm.num_paths = 4;  // a coarse surface: half the time of 8 paths
+  for (size_t k = 0; k < images.size(); ++k) {
+    const int r = images[k];
+    progress.Report(static_cast<double>(k) / images.size(),
+                    absl::StrCat("dense aerial surface: ", block.images[r].file));
+    // Neighbours: most shared tie points, from another station.
+    std::vector<std::pair<int, int>> ranked;  // (−shared, image)
+    for (int j : images) {
+      if (j == r) continue;
+      if ((rec.images[j].pose.center - rec.images[r].pose.center).norm() < options.min_baseline_m) {
+        continue;
+      }
+      std::vector<int> shared;
+      std::set_intersection(points_of[r].begin(), points_of[r].end(), points_of[j].begin(),
+                            points_of[j].end(), std::back_inserter(shared));
+      if (static_cast<int>(shared.size()) >= options.min_shared_points) {
+        ranked.push_back({-static_cast<int>(shared.size()), j});
+      }
+    }
+    std::sort(ranked.begin(), ranked.end());
+    if (ranked.size() > static_cast<size_t>(options.max_neighbors)) {
+      ranked.resize(options.max_neighbors);
+    }
+    if (ranked.empty()) continue;
+    const std::optional<View> ref = LoadScaled(block, dataset_dir, rec, r, options.grid_scale);
+    if (!ref) {
+      summary.skipped += static_cast<int>(ranked.size());
+      continue;
+    }
+    const dense::PinholeGrid grid = dense::PinholeGridOf(rec.IntrinsicsOf(r), options.grid_scale);
+    bool matched = false;
+    for (const auto& [negative_shared, j] : ranked) {
+      const std::optional<View> src = LoadScaled(block, dataset_dir, rec, j, options.grid_scale);
+      if (!src) {
+        ++summary.skipped;
+        continue;
+      }
+      std::vector<int> ids;
+      std::set_intersection(points_of[r].begin(), points_of[r].end(), points_of[j].begin(),
+                            points_of[j].end(), std::back_inserter(ids));
+      std::vector<Eigen::Vector3d> shared;
+      for (int p : ids) shared.push_back(points[p].xyz);
+      absl::StatusOr<dense::PairDepth> depth =
+          dense::MatchPair(rectify, sgm, ref->view, ref->grey, ref->mask, src->view, src->grey,
+                           src->mask, grid, shared);
+      if (!depth.ok()) {
+        ++summary.skipped;
+        continue;
+      }
+      matched = true;
+      ++summary.pairs;
+      const Pose& pose = rec.images[r].pose;
+      for (int y = 0; y < grid.height; y += options.stride_px) {
+        for (int x = 0; x < grid.width; x += options.stride_px) {
+          const float z = depth->depth.at<float>(y, x);
+          if (!(z > 0)) continue;
+          const Eigen::Vector3d cam(((x + 0.5) - grid.cx) / grid.fx * z,
+                                    ((y + 0.5) - grid.cy) / grid.fy * z, z);
+          out.push_back(pose.center + pose.world_from_cam * cam);
+        }
+      }
+    }
+    summary.images += matched;
+  }
+  summary.points = out.size();
+  summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  progress.Report(1.0, absl::StrCat("dense aerial surface: ", out.size(), " points from ",
+                                    summary.pairs, " pairs"));
+  return out;
+}
+
+}  // namespace citymesh::sfm
