@@ -9,8 +9,8 @@
 
 namespace citymesh::sfm::cross {
 
-absl::StatusOr<Dsm> Dsm::Build(const std::vector<Eigen::Vector3d>& points_m, double cell_m,
-                               double percentile, double margin_m) {
+absl::StatusOr<Dsm> Dsm::Rasterize(const std::vector<Eigen::Vector3d>& points_m, double cell_m,
+                                   double percentile, double margin_m) {
   if (points_m.size() < 3) {
     return absl::InvalidArgumentError(
         absl::StrCat("DSM: need at least 3 aerial points, got ", points_m.size()));
@@ -47,8 +47,15 @@ absl::StatusOr<Dsm> Dsm::Build(const std::vector<Eigen::Vector3d>& points_m, dou
     std::nth_element(zs.begin(), zs.begin() + k, zs.end());
     dsm.z_m_[i] = zs[k];
   }
-  dsm.FillFromNeighbours(Fill::kLowest);
-  dsm.UpdateRange();
+  return dsm;
+}
+
+absl::StatusOr<Dsm> Dsm::Build(const std::vector<Eigen::Vector3d>& points_m, double cell_m,
+                               double percentile, double margin_m) {
+  absl::StatusOr<Dsm> dsm = Rasterize(points_m, cell_m, percentile, margin_m);
+  if (!dsm.ok()) return dsm.status();
+  dsm->FillFromNeighbours(Fill::kLowest);
+  dsm->UpdateRange();
   return dsm;
 }
 
@@ -97,22 +104,10 @@ absl::StatusOr<Dsm> Dsm::BuildRepaired(const std::vector<Eigen::Vector3d>& point
                                        const std::vector<Eigen::Vector3d>& ground_points_m,
                                        double cell_m, double percentile,
                                        const RepairOptions& repair, double margin_m) {
-  // The raster of the aerial points, holes left open: Build fills them, so build it over the
-  // points and re-read which cells had points.
-  absl::StatusOr<Dsm> built = Build(points_m, cell_m, percentile, margin_m);
+  absl::StatusOr<Dsm> built = Rasterize(points_m, cell_m, percentile, margin_m);
   if (!built.ok()) return built.status();
   Dsm dsm = std::move(*built);
   const float kEmpty = std::numeric_limits<float>::quiet_NaN();
-  const size_t cells = static_cast<size_t>(dsm.nx_) * dsm.ny_;
-  std::vector<char> has_points(cells, 0);
-  for (const auto& p : points_m) {
-    const int ix = static_cast<int>((p.x() - dsm.min_xy_m_.x()) / cell_m);
-    const int iy = static_cast<int>((p.y() - dsm.min_xy_m_.y()) / cell_m);
-    has_points[static_cast<size_t>(iy) * dsm.nx_ + ix] = 1;
-  }
-  for (size_t i = 0; i < cells; ++i) {
-    if (!has_points[i]) dsm.z_m_[i] = kEmpty;
-  }
   // Spikes: above the median of the filled cells around by more than spike_m.
   if (repair.spike_m > 0) {
     std::vector<float> next = dsm.z_m_;

@@ -65,6 +65,9 @@ class Dsm {
   std::optional<double> FirstHit(const Eigen::Vector3d& origin_m, const Eigen::Vector3d& dir,
                                  double t_begin, double t_end, bool skip_inside) const;
   bool Below(const Eigen::Vector3d& p) const;
+  // The cells' percentile heights, NaN where no point fell (Build's first half).
+  static absl::StatusOr<Dsm> Rasterize(const std::vector<Eigen::Vector3d>& points_m, double cell_m,
+                                       double percentile, double margin_m);
   // Fills NaN cells from their filled 8-neighbours, ring by ring: the lowest of them, or their
   // median (which keeps a roof whole where a row of its cells got no point).
   enum class Fill { kLowest, kMedian };
