@@ -54,10 +54,7 @@ std::vector<int> FrustumPoints(const sfm::ColmapModel& model, const sfm::Intrins
   return out;
 }
 
-struct LoadedView {
-  StereoView view;  // at working scale
-  cv::Mat grey, color, mask;
-};
+}  // namespace
 
 absl::StatusOr<LoadedView> LoadView(const api::Block& block, const api::Image& image,
                                     const sfm::Intrinsics& full, const sfm::Pose& pose,
@@ -86,8 +83,6 @@ absl::StatusOr<LoadedView> LoadView(const api::Block& block, const api::Image& i
   out.mask = *mask;
   return out;
 }
-
-}  // namespace
 
 absl::StatusOr<cv::Mat> ReadMask(const api::Block& block, const api::Image& image,
                                  const fs::path& dataset_dir, cv::Size full, cv::Size work) {
@@ -449,9 +444,9 @@ absl::StatusOr<DenseSummary> RunDense(const DenseOptions& options, const DenseIn
     is.height = grid.height;
 
     try {
-      absl::StatusOr<LoadedView> ref = LoadView(block, *block_images[r], full, poses[r], scale,
-                                                inputs.dataset_dir, /*want_color=*/true,
-                                                inputs.colour_luts);
+      absl::StatusOr<LoadedView> ref =
+          LoadView(block, *block_images[r], full, poses[r], scale, inputs.dataset_dir,
+                   /*want_color=*/true, inputs.colour_luts);
       if (!ref.ok()) return ref.status();
       std::vector<int> neighbors;
       if (!inputs.selected_images) {
@@ -473,9 +468,9 @@ absl::StatusOr<DenseSummary> RunDense(const DenseOptions& options, const DenseIn
         // Similar sampling in both rectified images: the source at the grid's focal length.
         const double src_scale =
             std::min(1.0, 0.5 * (grid.fx + grid.fy) / (0.5 * (src_full.fx() + src_full.fy())));
-        absl::StatusOr<LoadedView> src = LoadView(block, *block_images[j], src_full, poses[j],
-                                                  src_scale, inputs.dataset_dir, false,
-                                                  inputs.colour_luts);
+        absl::StatusOr<LoadedView> src =
+            LoadView(block, *block_images[j], src_full, poses[j], src_scale, inputs.dataset_dir,
+                     false, inputs.colour_luts);
         if (!src.ok()) return src.status();
         // Sparse points of both views: they set the rectified disparity range.
         std::vector<int> ids;

@@ -144,6 +144,19 @@ absl::StatusOr<cv::Mat> ReadMask(const api::Block& block, const api::Image& imag
                                  const std::filesystem::path& dataset_dir, cv::Size full,
                                  cv::Size work);
 
+// An image at the working scale: its camera (ScaleIntrinsics), grey (and, when asked, colour)
+// pixels with the dataset's colour LUT applied when it has one, and its mask (ReadMask).
+// InvalidArgument when the file cannot be read or its size is not the camera's.
+struct LoadedView {
+  StereoView view;
+  cv::Mat grey, color, mask;
+};
+absl::StatusOr<LoadedView> LoadView(const api::Block& block, const api::Image& image,
+                                    const sfm::Intrinsics& full, const sfm::Pose& pose,
+                                    double scale, const std::filesystem::path& dataset_dir,
+                                    bool want_color,
+                                    const std::map<std::string, cv::Mat>& colour_luts);
+
 absl::StatusOr<DenseSummary> RunDense(const DenseOptions& options, const DenseInputs& inputs,
                                       Progress& progress);
 

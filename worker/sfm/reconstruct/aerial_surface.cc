@@ -3,9 +3,8 @@
 #include <algorithm>
 #include <chrono>
 #include <map>
+#include <memory>
 #include <opencv2/core.hpp>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
 #include <optional>
 
 #include "absl/strings/str_cat.h"
@@ -36,32 +35,6 @@ nlohmann::json AerialSurfaceSummary::ToJson() const {
           {"seconds", seconds}};
 }
 
-namespace {
-
-struct View {
-  dense::StereoView view;
-  cv::Mat grey, mask;
-};
-
-std::optional<View> LoadScaled(const api::Block& block, const std::filesystem::path& dataset_dir,
-                               const Reconstruction& rec, int image, double scale) {
-  const api::Image& im = block.images[image];
-  const Intrinsics& full = rec.IntrinsicsOf(image);
-  cv::Mat grey = cv::imread((dataset_dir / im.file).string(), cv::IMREAD_GRAYSCALE);
-  if (grey.empty() || grey.cols != full.width || grey.rows != full.height) return std::nullopt;
-  View v;
-  v.view.intrinsics = dense::ScaleIntrinsics(full, scale);
-  v.view.pose = rec.images[image].pose;
-  const cv::Size work(v.view.intrinsics.width, v.view.intrinsics.height);
-  cv::resize(grey, v.grey, work, 0, 0, cv::INTER_AREA);
-  absl::StatusOr<cv::Mat> mask = dense::ReadMask(block, im, dataset_dir, grey.size(), work);
-  if (!mask.ok()) return std::nullopt;
-  v.mask = *mask;
-  return v;
-}
-
-}  // namespace
-
 std::vector<Eigen::Vector3d> DenseAerialSurface(const AerialSurfaceOptions& options,
                                                 const api::Block& block,
                                                 const std::filesystem::path& dataset_dir,
@@ -88,12 +61,33 @@ std::vector<Eigen::Vector3d> DenseAerialSurface(const AerialSurfaceOptions& opti
   const dense::RectifyOptions rectify;
   dense::SgmOptions sgm;
   sgm.num_paths = 4;  // a coarse surface: half the time of 8 paths
+  // An image serves as reference and as source of its neighbours: the views read are kept, up
+  // to kMaxLoaded of them (then dropped, so memory does not grow with the block); null = the
+  // image could not be read.
+  constexpr size_t kMaxLoaded = 64;
+  std::map<int, std::shared_ptr<const dense::LoadedView>> loaded;
+  const std::map<std::string, cv::Mat> no_colour_luts;
+  auto view_of = [&](int image) -> std::shared_ptr<const dense::LoadedView> {
+    if (auto it = loaded.find(image); it != loaded.end()) return it->second;
+    if (loaded.size() >= kMaxLoaded) loaded.clear();
+    absl::StatusOr<dense::LoadedView> v =
+        dense::LoadView(block, block.images[image], rec.IntrinsicsOf(image), rec.images[image].pose,
+                        options.grid_scale, dataset_dir,
+                        /*want_color=*/false, no_colour_luts);
+    auto view = v.ok() ? std::make_shared<const dense::LoadedView>(std::move(*v)) : nullptr;
+    loaded.emplace(image, view);
+    return view;
+  };
   for (size_t k = 0; k < images.size(); ++k) {
     const int r = images[k];
     progress.Report(static_cast<double>(k) / images.size(),
                     absl::StrCat("dense aerial surface: ", block.images[r].file));
     // Neighbours: most shared tie points, from another station.
-    std::vector<std::pair<int, int>> ranked;  // (−shared, image)
+    struct Neighbor {
+      int image;
+      std::vector<int> shared;  // tie points both see: they set the disparity range
+    };
+    std::vector<Neighbor> ranked;
     for (int j : images) {
       if (j == r) continue;
       if ((rec.images[j].pose.center - rec.images[r].pose.center).norm() < options.min_baseline_m) {
@@ -103,32 +97,31 @@ std::vector<Eigen::Vector3d> DenseAerialSurface(const AerialSurfaceOptions& opti
       std::set_intersection(points_of[r].begin(), points_of[r].end(), points_of[j].begin(),
                             points_of[j].end(), std::back_inserter(shared));
       if (static_cast<int>(shared.size()) >= options.min_shared_points) {
-        ranked.push_back({-static_cast<int>(shared.size()), j});
+        ranked.push_back({j, std::move(shared)});
       }
     }
-    std::sort(ranked.begin(), ranked.end());
+    std::stable_sort(ranked.begin(), ranked.end(), [](const Neighbor& a, const Neighbor& b) {
+      return a.shared.size() > b.shared.size();
+    });
     if (ranked.size() > static_cast<size_t>(options.max_neighbors)) {
       ranked.resize(options.max_neighbors);
     }
     if (ranked.empty()) continue;
-    const std::optional<View> ref = LoadScaled(block, dataset_dir, rec, r, options.grid_scale);
+    const std::shared_ptr<const dense::LoadedView> ref = view_of(r);
     if (!ref) {
       summary.skipped += static_cast<int>(ranked.size());
       continue;
     }
     const dense::PinholeGrid grid = dense::PinholeGridOf(rec.IntrinsicsOf(r), options.grid_scale);
     bool matched = false;
-    for (const auto& [negative_shared, j] : ranked) {
-      const std::optional<View> src = LoadScaled(block, dataset_dir, rec, j, options.grid_scale);
+    for (const Neighbor& neighbor : ranked) {
+      const std::shared_ptr<const dense::LoadedView> src = view_of(neighbor.image);
       if (!src) {
         ++summary.skipped;
         continue;
       }
-      std::vector<int> ids;
-      std::set_intersection(points_of[r].begin(), points_of[r].end(), points_of[j].begin(),
-                            points_of[j].end(), std::back_inserter(ids));
       std::vector<Eigen::Vector3d> shared;
-      for (int p : ids) shared.push_back(points[p].xyz);
+      for (int p : neighbor.shared) shared.push_back(points[p].xyz);
       absl::StatusOr<dense::PairDepth> depth =
           dense::MatchPair(rectify, sgm, ref->view, ref->grey, ref->mask, src->view, src->grey,
                            src->mask, grid, shared);
