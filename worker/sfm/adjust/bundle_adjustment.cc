@@ -206,6 +206,9 @@ struct RigLayout {
     bool reference = false;  // the rig's frame: identity extrinsic, held fixed
     Quat q_cr = {1, 0, 0, 0};
     Vec3 c_in_rig = {0, 0, 0};
+    // The calibration from the priors (q_cr, c_in_rig start there).
+    Eigen::Quaterniond prior_cam_from_rig = Eigen::Quaterniond::Identity();
+    Eigen::Vector3d prior_c_in_rig = Eigen::Vector3d::Zero();
   };
   std::vector<Station> stations;
   std::vector<Camera> cameras;
@@ -217,8 +220,16 @@ double Median(std::vector<double> v) {
   return v[v.size() / 2];
 }
 
+// The extrinsics come from the priors' relative poses, not from the current poses: an image with
+// no tie-point observation is not in the problem, so its pose is whatever an earlier step left
+// (often its GNSS prior, metres from its station mates). A station starts from its best-observed
+// camera.
 RigLayout BuildRigLayout(const Reconstruction& rec) {
   RigLayout layout;
+  std::vector<int> observations(rec.images.size(), 0);
+  for (const Point3D& p : rec.points) {
+    for (const Observation& o : p.track) ++observations[o.image];
+  }
   // Stations by (rig, time); reference sensor = smallest sensor index of the rig.
   std::map<std::string, std::vector<int>> station_images;
   std::map<std::string, int> reference_sensor;
@@ -229,24 +240,23 @@ RigLayout BuildRigLayout(const Reconstruction& rec) {
     auto [it, inserted] = reference_sensor.try_emplace(image.rig, image.sensor);
     if (!inserted) it->second = std::min(it->second, image.sensor);
   }
-  // Extrinsics from the median of the initial relative poses to the reference camera.
+  // Extrinsics: median of the priors' relative poses to the reference camera.
   std::map<int, std::vector<std::pair<Eigen::Quaterniond, Eigen::Vector3d>>> relative;
   for (const auto& [key, images] : station_images) {
     const std::string rig = key.substr(0, key.find('\n'));
     const int ref_sensor = reference_sensor[rig];
-    const ReconImage* ref = nullptr;
+    int ref = -1;
     for (int i : images) {
-      if (rec.images[i].sensor == ref_sensor) ref = &rec.images[i];
+      if (rec.images[i].sensor == ref_sensor) ref = i;
     }
-    if (ref == nullptr) continue;
+    if (ref < 0) continue;
+    const ReconImage& r = rec.images[ref];
     for (int i : images) {
       const ReconImage& image = rec.images[i];
       if (image.sensor == ref_sensor) continue;
-      const Eigen::Matrix3d cam_from_rig =
-          image.pose.world_from_cam.transpose() * ref->pose.world_from_cam;
-      const Eigen::Vector3d c_in_rig =
-          ref->pose.world_from_cam.transpose() * (image.pose.center - ref->pose.center);
-      relative[image.sensor].push_back({Eigen::Quaterniond(cam_from_rig), c_in_rig});
+      relative[image.sensor].push_back(
+          {Eigen::Quaterniond(image.prior_world_from_cam.transpose() * r.prior_world_from_cam),
+           r.prior_world_from_cam.transpose() * (image.prior_center - r.prior_center)});
     }
   }
   for (const auto& [rig, sensor] : reference_sensor) {
@@ -276,6 +286,8 @@ RigLayout BuildRigLayout(const Reconstruction& rec) {
     q.coeffs() = q_median.normalized();  // Eigen coeffs order x y z w
     camera.q_cr = ToCeres(q);
     camera.c_in_rig = ToArray(c_median);
+    camera.prior_cam_from_rig = q;
+    camera.prior_c_in_rig = c_median;
     layout.camera_of_sensor[sensor] = static_cast<int>(layout.cameras.size());
     layout.cameras.push_back(camera);
   }
@@ -286,8 +298,10 @@ RigLayout BuildRigLayout(const Reconstruction& rec) {
       if (layout.camera_of_sensor.count(rec.images[i].sensor)) station.images.push_back(i);
     }
     if (station.images.empty()) continue;
-    // Rig pose from the first camera: world_from_rig = world_from_cam · cam_from_rig.
-    const ReconImage& image = rec.images[station.images.front()];
+    // Rig pose from the best-observed camera: world_from_rig = world_from_cam · cam_from_rig.
+    const int best = *std::max_element(station.images.begin(), station.images.end(),
+                                       [&](int a, int b) { return observations[a] < observations[b]; });
+    const ReconImage& image = rec.images[best];
     const RigLayout::Camera& camera = layout.cameras[layout.camera_of_sensor[image.sensor]];
     const Eigen::Matrix3d cam_from_rig = FromCeres(camera.q_cr).toRotationMatrix();
     const Eigen::Matrix3d world_from_rig = image.pose.world_from_cam * cam_from_rig;
@@ -502,6 +516,14 @@ absl::StatusOr<PassResult> SolvePass(const BundleOptions& options, Reconstructio
       problem.SetParameterBlockConstant(cameras[c].c_in_rig.data());
     } else {
       problem.SetManifold(cameras[c].q_cr.data(), new ceres::QuaternionManifold);
+      problem.AddResidualBlock(
+          RotationPriorCost::Create(cameras[c].prior_cam_from_rig,
+                                    1.0 / (options.rig_extrinsic_sigma_deg * kDegToRad)),
+          nullptr, cameras[c].q_cr.data());
+      problem.AddResidualBlock(
+          PositionPriorCost::Create(cameras[c].prior_c_in_rig,
+                                    Eigen::Vector3d::Constant(1.0 / options.rig_extrinsic_sigma_m)),
+          nullptr, cameras[c].c_in_rig.data());
     }
   }
   if (result.observations == 0) delete loss;  // no residual took ownership
@@ -621,11 +643,14 @@ absl::StatusOr<PassResult> SolvePass(const BundleOptions& options, Reconstructio
     return absl::InternalError(absl::StrCat("bundle adjustment failed: ", result.ceres.message));
   }
 
-  // Write back.
+  // Write back; every camera of an adjusted station follows it, with or without observations
+  // of its own (its extrinsic is known from the other stations or the priors).
   for (size_t i = 0; i < n_images; ++i) {
-    if (!image_used[i]) continue;
     ReconImage& image = rec.images[i];
     auto station = rig.station_of_image.find(static_cast<int>(i));
+    const bool follows_station =
+        station != rig.station_of_image.end() && station_used[station->second];
+    if (!image_used[i] && !follows_station) continue;
     if (station != rig.station_of_image.end()) {
       const RigLayout::Station& st = stations[station->second];
       const RigLayout::Camera& cam = cameras[rig.camera_of_sensor.at(image.sensor)];
@@ -678,7 +703,9 @@ absl::Status BundleOptions::Check() const {
                          {loss_scale_px, "loss_scale_px"},
                          {gcp_sigma_px, "gcp_sigma_px"},
                          {min_center_sigma_m, "min_center_sigma_m"},
-                         {min_rotation_sigma_deg, "min_rotation_sigma_deg"}}) {
+                         {min_rotation_sigma_deg, "min_rotation_sigma_deg"},
+                         {rig_extrinsic_sigma_m, "rig_extrinsic_sigma_m"},
+                         {rig_extrinsic_sigma_deg, "rig_extrinsic_sigma_deg"}}) {
     if (absl::Status s = positive(v, name); !s.ok()) return s;
   }
   if (!(filter_max_error_px >= 0)) {

@@ -84,8 +84,13 @@ struct BundleOptions {
 
   // --- rig constraint: images with the same sensor rig name and identical time string form a
   // station sharing one pose; each camera of the rig has one rig_from_cam (relative to the rig's
-  // first sensor) estimated for all stations, initialised from the median initial relative pose.
+  // first sensor) estimated for all stations, started from and held by a prior at the median
+  // relative pose of the images' GNSS/IMU priors (the rig calibration the manifest carries):
+  // without it, a camera seen by few tie points (the backpack's front camera) lets its extrinsic
+  // absorb the GNSS error and ends metres from its station.
   bool rig_constraint = false;
+  double rig_extrinsic_sigma_m = 0.01;
+  double rig_extrinsic_sigma_deg = 0.05;
 
   // --- solver
   BundleLinearSolver linear_solver = BundleLinearSolver::kAuto;

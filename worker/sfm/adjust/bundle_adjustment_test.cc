@@ -173,6 +173,60 @@ TEST(BundleAdjustmentTest, RigConstraintImprovesStreetPoses) {
   EXPECT_LT(s_free->check.rmse_3d_m, 0.02);
 }
 
+// A rig camera without a single tie point (the backpack's front camera deep in the alley) is in
+// no residual; it must still follow its station with the calibrated extrinsic, and its stale
+// pose must not leak into that extrinsic (it did: 2.9 m off on tiny seed 7).
+TEST(BundleAdjustmentTest, RigCameraWithoutObservationsFollowsItsStation) {
+  StreetOptions options;
+  options.stations = 12;
+  options.scene.points = 700;
+  options.scene.control_gcps = 3;
+  const Scene scene = MakeStreetScene(options);
+  Reconstruction rec = StartReconstruction(scene);
+  RecordingProgress progress;
+  ASSERT_TRUE(RunGeoreference(GeoreferenceOptions(), rec, progress).ok());
+  const int blind_sensor = rec.images[1].sensor;
+  ASSERT_NE(blind_sensor, rec.images[0].sensor);
+  for (Point3D& point : rec.points) {
+    std::erase_if(point.track,
+                  [&](const Observation& o) { return rec.images[o.image].sensor == blind_sensor; });
+  }
+  int blind = 0;
+  for (ReconImage& image : rec.images) {
+    if (image.sensor != blind_sensor) continue;
+    image.pose.center += Eigen::Vector3d(3.0, -2.0, 1.0);  // where an earlier step left it
+    ++blind;
+  }
+  ASSERT_GT(blind, 5);
+  BundleOptions ba = SimulatedNoise();
+  ba.rig_constraint = true;
+  const auto summary = RunBundleAdjustment(ba, rec, progress);
+  ASSERT_TRUE(summary.ok()) << summary.status();
+  // Each blind camera against a station mate with tie points: the true offset between them.
+  int compared = 0;
+  for (size_t i = 0; i < rec.images.size(); ++i) {
+    if (rec.images[i].sensor != blind_sensor) continue;
+    for (size_t j = 0; j < rec.images.size(); ++j) {
+      if (rec.images[j].sensor == blind_sensor || rec.images[j].time != rec.images[i].time ||
+          rec.images[j].rig != rec.images[i].rig) {
+        continue;
+      }
+      const Eigen::Vector3d estimated = rec.images[i].pose.center - rec.images[j].pose.center;
+      const Eigen::Vector3d truth = scene.truth.images[i].center - scene.truth.images[j].center;
+      EXPECT_LT((estimated - truth).norm(), 0.02) << rec.images[i].file;
+      const Eigen::Matrix3d relative = rec.images[j].pose.world_from_cam.transpose() *
+                                       rec.images[i].pose.world_from_cam;
+      const Eigen::Matrix3d true_relative = scene.truth.images[j].world_from_cam.transpose() *
+                                            scene.truth.images[i].world_from_cam;
+      EXPECT_LT(Eigen::AngleAxisd(relative * true_relative.transpose()).angle() * 180 / M_PI, 0.2)
+          << rec.images[i].file;
+      ++compared;
+      break;
+    }
+  }
+  EXPECT_EQ(compared, blind);
+}
+
 TEST(BundleAdjustmentTest, CheckPointsAreNotUsedByTheAdjustment) {
   const Scene scene = SmallAerial();
   Scene moved = scene;

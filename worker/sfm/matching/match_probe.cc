@@ -93,7 +93,7 @@ int ProbeBlock(const fs::path& block_dir, const fs::path& out_dir, int max_size_
       good += e < 2.0;
     }
     pair_fraction[std::string(PairKindName(p.kind))].push_back(double(good) / p.matches.size());
-    if (good < 0.9 * p.matches.size()) {
+    if (getenv("PROBE_ALL_PAIRS") || good < 0.9 * p.matches.size()) {
       bad_pairs.push_back({{"a", ia.file},
                            {"b", ib.file},
                            {"matches", p.matches.size()},

@@ -62,5 +62,44 @@ TEST(AlignPointsToRays, RefusesTooFewOrInconsistentLinks) {
   EXPECT_FALSE(r.ok) << r.inliers;
 }
 
+// A street's links: façade points seen by the one oblique direction that looks at them, so the
+// rays are nearly parallel and say little about the move along them. The prior keeps that part
+// of the move near zero (where GNSS put the part) while the links fix the rest.
+TEST(AlignPointsToRays, PriorHoldsTheMoveAlongNearlyParallelRays) {
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> along(-15, 15), up(1, 12), jitter(-0.005, 0.005);
+  std::normal_distribution<double> noise(0, 0.03);
+  const Eigen::Vector3d truth_translation(0.4, -0.3, 0.2);
+  const Eigen::Vector3d view = Eigen::Vector3d(0, 1, -1).normalized();  // from the south, 45° down
+  std::vector<RayLink> links;
+  for (int i = 0; i < 60; ++i) {
+    const Eigen::Vector3d truth(along(rng), 10, up(rng));  // on the façade y = 10
+    const Eigen::Vector3d direction =
+        (view + Eigen::Vector3d(jitter(rng), jitter(rng), jitter(rng))).normalized();
+    RayLink link;
+    link.ray_origin = truth - 100 * direction;
+    link.ray_direction = direction;
+    link.terrestrial_point =
+        truth - truth_translation + Eigen::Vector3d(noise(rng), noise(rng), noise(rng));
+    links.push_back(link);
+  }
+  RayAlignmentOptions options;
+  options.translation_sigma_m = Eigen::Vector3d(1.0, 1.0, 1.5);
+  options.heading_sigma_deg = 0.15;
+  const RayAlignment alignment = AlignPointsToRays(links, options);
+  ASSERT_TRUE(alignment.ok);
+  EXPECT_GT(alignment.inliers, 55);
+  const Eigen::Vector3d error = alignment.translation - truth_translation;
+  // Across the rays the links decide, to a few centimetres ...
+  EXPECT_LT((error - view * view.dot(error)).norm(), 0.05) << error.transpose();
+  // ... along them the move stays of the order of the prior, not metres.
+  EXPECT_LT(std::abs(view.dot(alignment.translation)), 0.5) << alignment.translation.transpose();
+  // The a-posteriori σ says so: east (across the rays) fixed, north and up (along) not.
+  EXPECT_LT(alignment.translation_sigma_m.x(), 0.05);
+  EXPECT_GT(alignment.translation_sigma_m.y(), 0.3);
+  EXPECT_GT(alignment.translation_sigma_m.z(), 0.3);
+  EXPECT_LT(std::abs(alignment.heading_deg), 0.5);
+}
+
 }  // namespace
 }  // namespace citymesh::sfm

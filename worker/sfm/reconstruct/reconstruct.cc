@@ -267,10 +267,17 @@ std::vector<nlohmann::json> AlignTerrestrialParts(const SfmOptions& options, Rec
   }
   std::vector<nlohmann::json> reports;
   for (const auto& [part, links] : links_of_component) {
+    // The move's prior: the RMS of the part's GNSS/IMU σ (its errors are correlated along a
+    // street, so the whole part is about that far off, not σ/√n).
     int images = 0;
+    Eigen::Vector3d center_variance = Eigen::Vector3d::Zero();
+    double heading_variance = 0;
     for (size_t i = 0; i < rec.images.size(); ++i) {
-      images +=
-          component[i] == part && IsTerrestrial(rec.images[i].platform) && rec.images[i].registered;
+      const ReconImage& image = rec.images[i];
+      if (component[i] != part || !IsTerrestrial(image.platform) || !image.registered) continue;
+      ++images;
+      center_variance += image.prior_center_sigma_m.cwiseProduct(image.prior_center_sigma_m);
+      heading_variance += image.prior_rotation_sigma_deg * image.prior_rotation_sigma_deg;
     }
     nlohmann::json report = {{"images", images}, {"links", links.size()}};
     if (static_cast<int>(links.size()) < options.min_alignment_links) {
@@ -279,7 +286,12 @@ std::vector<nlohmann::json> AlignTerrestrialParts(const SfmOptions& options, Rec
       reports.push_back(report);
       continue;
     }
-    RayAlignment alignment = AlignPointsToRays(links, options.alignment);
+    RayAlignmentOptions alignment_options = options.alignment;
+    if (images > 0) {
+      alignment_options.translation_sigma_m = (center_variance / images).cwiseSqrt();
+      alignment_options.heading_sigma_deg = std::sqrt(heading_variance / images);
+    }
+    RayAlignment alignment = AlignPointsToRays(links, alignment_options);
     report["inliers"] = alignment.inliers;
     report["moved"] = alignment.ok;
     if (!alignment.ok) {
@@ -290,6 +302,10 @@ std::vector<nlohmann::json> AlignTerrestrialParts(const SfmOptions& options, Rec
     report["translation_m"] = Vec(alignment.translation);
     report["heading_deg"] = alignment.heading_deg;
     report["rms_distance_m"] = alignment.rms_distance_m;
+    report["prior_sigma_m"] = Vec(alignment_options.translation_sigma_m);
+    report["prior_heading_sigma_deg"] = alignment_options.heading_sigma_deg;
+    report["translation_sigma_m"] = Vec(alignment.translation_sigma_m);
+    report["heading_sigma_deg"] = alignment.heading_sigma_deg;
     for (size_t i = 0; i < rec.images.size(); ++i) {
       if (component[i] != part || !IsTerrestrial(rec.images[i].platform)) continue;
       Pose& pose = rec.images[i].pose;
@@ -437,6 +453,9 @@ absl::Status SfmOptions::Check() const {
   }
   if (!(alignment.inlier_distance_m > 0)) {
     return absl::InvalidArgumentError("alignment.inlier_distance_m: must be > 0");
+  }
+  if (!(alignment.ray_sigma_m > 0)) {
+    return absl::InvalidArgumentError("alignment.ray_sigma_m: must be > 0");
   }
   for (auto [name, status] : {std::pair<const char*, absl::Status>{"tracks", tracks.Check()},
                               {"initial_triangulation", initial_triangulation.Check()},

@@ -57,10 +57,11 @@ struct SfmOptions {
   TriangulationOptions retriangulation = {.max_reprojection_error_px = 4.0, .min_angle_deg = 1.0};
   BundleOptions bundle;  // rig_constraint switched on by default below
 
-  // Step 3. On tiny seed 7 it links 6–8 of the 87 terrestrial images (MMS cameras facing the
-  // street and the façades the obliques see; the alley is hidden from the air) with 200–250
-  // links in about 20 s, and the joint adjustment then brings the MMS block from 0.31–0.48 m to
-  // 0.11–0.12 m of the truth. Off: the blocks are tied only by their priors and the GCPs both see.
+  // Step 3. On tiny seed 7 it links 2–5 of the 87 terrestrial images (MMS cameras facing the
+  // street and the façades the obliques see; the alley is hidden from the air) with 130–230
+  // links in about 20 s; the joint adjustment then brings the MMS block from 0.056 m
+  // (terrestrial-only, held by its priors and the GCPs it sees) to 0.042–0.046 m of the truth.
+  // Off: the blocks are tied only by their priors and the GCPs both see.
   bool cross_platform = true;
   // The surface the cross matching renders: the sparse aerial points plus, unless max_neighbors
   // is 0, the dense points of the aerial images (aerial_surface.h).
