@@ -206,9 +206,6 @@ struct RigLayout {
     bool reference = false;  // the rig's frame: identity extrinsic, held fixed
     Quat q_cr = {1, 0, 0, 0};
     Vec3 c_in_rig = {0, 0, 0};
-    // The calibration from the priors (q_cr, c_in_rig start there).
-    Eigen::Quaterniond prior_cam_from_rig = Eigen::Quaterniond::Identity();
-    Eigen::Vector3d prior_c_in_rig = Eigen::Vector3d::Zero();
   };
   std::vector<Station> stations;
   std::vector<Camera> cameras;
@@ -286,8 +283,6 @@ RigLayout BuildRigLayout(const Reconstruction& rec) {
     q.coeffs() = q_median.normalized();  // Eigen coeffs order x y z w
     camera.q_cr = ToCeres(q);
     camera.c_in_rig = ToArray(c_median);
-    camera.prior_cam_from_rig = q;
-    camera.prior_c_in_rig = c_median;
     layout.camera_of_sensor[sensor] = static_cast<int>(layout.cameras.size());
     layout.cameras.push_back(camera);
   }
@@ -516,12 +511,14 @@ absl::StatusOr<PassResult> SolvePass(const BundleOptions& options, Reconstructio
       problem.SetParameterBlockConstant(cameras[c].c_in_rig.data());
     } else {
       problem.SetManifold(cameras[c].q_cr.data(), new ceres::QuaternionManifold);
+      // Held to the calibration the layout started from (rig.cameras keeps it; `cameras` is
+      // what the solver moves).
       problem.AddResidualBlock(
-          RotationPriorCost::Create(cameras[c].prior_cam_from_rig,
+          RotationPriorCost::Create(FromCeres(rig.cameras[c].q_cr),
                                     1.0 / (options.rig_extrinsic_sigma_deg * kDegToRad)),
           nullptr, cameras[c].q_cr.data());
       problem.AddResidualBlock(
-          PositionPriorCost::Create(cameras[c].prior_c_in_rig,
+          PositionPriorCost::Create(FromArray(rig.cameras[c].c_in_rig),
                                     Eigen::Vector3d::Constant(1.0 / options.rig_extrinsic_sigma_m)),
           nullptr, cameras[c].c_in_rig.data());
     }

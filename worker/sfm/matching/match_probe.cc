@@ -1,11 +1,13 @@
 // sfm-match-probe: development measurement of the features and match stages (not a test, not
 // shipped). Two modes:
 //   sfm-match-probe block BLOCK_DIR OUT_DIR   features + match on a simulator block, verified
-//       matches scored with truth/cameras.json (epipolar distance under the true cameras)
+//       matches scored with truth/cameras.json (epipolar distance under the true cameras);
+//       bad_pairs lists pairs under 90 % correct, or every verified pair with PROBE_ALL_PAIRS set
 //   sfm-match-probe strecha SCENE_DIR         SIFT time per image and matches per adjacent pair
 //       on a Strecha scene (images/, gt_dense_cameras/), scored with the true poses
 // Prints JSON.
 #include <chrono>
+#include <cstdlib>
 #include <fstream>
 #include <iostream>
 #include <opencv2/core.hpp>
@@ -93,7 +95,7 @@ int ProbeBlock(const fs::path& block_dir, const fs::path& out_dir, int max_size_
       good += e < 2.0;
     }
     pair_fraction[std::string(PairKindName(p.kind))].push_back(double(good) / p.matches.size());
-    if (getenv("PROBE_ALL_PAIRS") || good < 0.9 * p.matches.size()) {
+    if (std::getenv("PROBE_ALL_PAIRS") || good < 0.9 * p.matches.size()) {
       bad_pairs.push_back({{"a", ia.file},
                            {"b", ib.file},
                            {"matches", p.matches.size()},
