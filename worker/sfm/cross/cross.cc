@@ -16,6 +16,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "worker/sfm/cross/dsm.h"
+#include "worker/sfm/cross/ncc_peak.h"
 
 namespace citymesh::sfm::cross {
 namespace {
@@ -327,47 +328,42 @@ class CrossMatcher {
     if (corners.empty()) return;
     std::vector<cv::Point2f> predicted;
     cv::perspectiveTransform(corners, predicted, predict);
-    cv::Mat real_f, synth_f;
+    cv::Mat real_f, synth_f, valid_f;
     real.convertTo(real_f, CV_32F);
     view.image.convertTo(synth_f, CV_32F);
+    view.valid.convertTo(valid_f, CV_32F, 1.0 / 255);
+    const cv::Mat footprint_ones = cv::Mat::ones(2 * r + 1, 2 * r + 1, CV_32F);
+    const NccPeakOptions peak_options{.min_ncc = options_.guided_min_ncc,
+                                      .uniqueness = options_.guided_uniqueness};
     const int n = 2 * r + 1, m = n + 2 * search;
     for (size_t i = 0; i < corners.size(); ++i) {
       const cv::Point2f c = corners[i], q0 = predicted[i];
       if (c.x < r || c.y < r || c.x >= real.cols - r - 1 || c.y >= real.rows - r - 1) continue;
-      if (q0.x < m / 2 + 1 || q0.y < m / 2 + 1 || q0.x >= real.cols - m / 2 - 2 ||
-          q0.y >= real.rows - m / 2 - 2) {
-        continue;
-      }
-      // Whole search window on the aerial image: black borders would correlate.
-      const cv::Rect window(static_cast<int>(q0.x) - m / 2, static_cast<int>(q0.y) - m / 2, m + 1,
-                            m + 1);
-      if (cv::countNonZero(view.valid(window)) < static_cast<int>(0.9 * window.area())) continue;
-      cv::Mat templ, region, score;
+      // The search window, clipped to the synthetic view: the views are small (~100 aerial px)
+      // and many of their corners lie within a window's width of the border.
+      const int qx = static_cast<int>(std::lround(q0.x)), qy = static_cast<int>(std::lround(q0.y));
+      const int x0 = std::max(0, qx - m / 2), y0 = std::max(0, qy - m / 2);
+      const int x1 = std::min(view.image.cols, qx + m / 2 + 1);
+      const int y1 = std::min(view.image.rows, qy + m / 2 + 1);
+      if (x1 - x0 < n + 2 || y1 - y0 < n + 2) continue;
+      const cv::Rect window(x0, y0, x1 - x0, y1 - y0);
+      if (cv::countNonZero(view.valid(window)) < n * n) continue;
+      cv::Mat templ, score, footprint;
       cv::getRectSubPix(real_f, cv::Size(n, n), c, templ);
       cv::Scalar mean, stddev;
       cv::meanStdDev(templ, mean, stddev);
       if (stddev[0] < 3.0) continue;
-      cv::getRectSubPix(synth_f, cv::Size(m, m), q0, region);
-      cv::matchTemplate(region, templ, score, cv::TM_CCOEFF_NORMED);
-      double best;
-      cv::Point loc;
-      cv::minMaxLoc(score, nullptr, &best, nullptr, &loc);
-      if (best < options_.guided_min_ncc || loc.x == 0 || loc.y == 0 || loc.x == score.cols - 1 ||
-          loc.y == score.rows - 1) {
-        continue;
-      }
-      // Unique: nothing as good farther than 2 px from the peak (repetitive façades).
-      cv::Mat others = score.clone();
-      cv::circle(others, loc, 2, cv::Scalar(-1), cv::FILLED);
-      double second;
-      cv::minMaxLoc(others, nullptr, &second);
-      if (second > best - options_.guided_uniqueness) continue;
-      const double sx =
-          ParabolaPeak(score.at<float>(loc.y, loc.x - 1), best, score.at<float>(loc.y, loc.x + 1));
-      const double sy =
-          ParabolaPeak(score.at<float>(loc.y - 1, loc.x), best, score.at<float>(loc.y + 1, loc.x));
-      const cv::Point2f q(static_cast<float>(q0.x + loc.x - search + sx),
-                          static_cast<float>(q0.y + loc.y - search + sy));
+      cv::matchTemplate(synth_f(window), templ, score, cv::TM_CCOEFF_NORMED);
+      // Only positions whose template footprint lies on what the aerial image shows: the black
+      // of the rest would correlate with any edge. (Was: the whole window ≥ 90 % shown, which
+      // dropped most corners near an occlusion.)
+      cv::matchTemplate(valid_f(window), footprint_ones, footprint, cv::TM_CCORR);
+      score.setTo(kNotScored, footprint < 0.9f * n * n);
+      const auto peak = FindNccPeak(score, peak_options);
+      if (!peak) continue;
+      // Score (x, y) is the template centred on window pixel (x + r, y + r).
+      const cv::Point2f q(static_cast<float>(x0 + r + peak->position.x),
+                          static_cast<float>(y0 + r + peak->position.y));
       if (!synth_mask.at<uint8_t>(static_cast<int>(q.y), static_cast<int>(q.x))) continue;
       pts_real.push_back(c);
       pts_synth.push_back(q);
