@@ -96,14 +96,22 @@ absl::StatusOr<SfmStepSummary> AdjustStep(const SfmOptions& options, const std::
   absl::StatusOr<BundleSummary> first = RunBundleAdjustment(options.bundle, rec, first_progress);
   if (!first.ok()) return first.status();
 
-  // Tracks rejected from the GNSS poses often triangulate once the poses are adjusted.
-  std::vector<std::vector<Observation>> retry;
-  for (size_t index : triangulated->rejected) retry.push_back((*observations)[index]);
+  // Every track again, from the adjusted poses. From the GNSS poses (metres, degrees off) the
+  // first triangulation rejects most tracks and drops the observations of the others that
+  // disagree with those poses; re-triangulating only the rejected tracks kept those losses (on
+  // fountain-P11, 36.8 k of the 51.8 k track elements reached the final adjustment).
+  rec.points.clear();
   SubProgress retry_progress(progress, 0.6, 0.65);
-  absl::StatusOr<TriangulationSummary> recovered =
-      TriangulateTracks(options.retriangulation, retry, rec, retry_progress);
-  if (!recovered.ok()) return recovered.status();
-  step.triangulation.triangulated += recovered->triangulated;
+  absl::StatusOr<TriangulationSummary> retriangulated =
+      TriangulateTracks(options.retriangulation, *observations, rec, retry_progress);
+  if (!retriangulated.ok()) return retriangulated.status();
+  if (rec.points.empty()) {
+    return absl::FailedPreconditionError(
+        absl::StrCat(name, " step: no tie point could be triangulated from the adjusted poses (",
+                     retriangulated->ToJson().dump(), ")"));
+  }
+  step.initial_triangulation = step.triangulation;
+  step.triangulation = *retriangulated;
 
   SubProgress second_progress(progress, 0.65, 1.0);
   BundleOptions second_options = options.bundle;
@@ -475,6 +483,7 @@ nlohmann::json SfmStepSummary::ToJson() const {
   return {{"name", name},
           {"images", images},
           {"tracks", tracks.ToJson()},
+          {"initial_triangulation", initial_triangulation.ToJson()},
           {"triangulation", triangulation.ToJson()},
           {"bundle", bundle.ToJson()}};
 }

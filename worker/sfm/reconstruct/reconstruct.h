@@ -53,7 +53,7 @@ struct SfmOptions {
   // First triangulation from the initial (GNSS) poses: generous, the adjustment tightens it.
   TriangulationOptions initial_triangulation = {.max_reprojection_error_px = 12.0,
                                                 .min_angle_deg = 1.0};
-  // Re-triangulation of the tracks rejected before, after each adjustment.
+  // Re-triangulation of every track after the step's first adjustment.
   TriangulationOptions retriangulation = {.max_reprojection_error_px = 4.0, .min_angle_deg = 1.0};
   BundleOptions bundle;  // rig_constraint switched on by default below
 
@@ -106,7 +106,8 @@ struct SfmStepSummary {
   std::string name;  // "aerial", "terrestrial", "joint"
   int images = 0;
   TrackSummary tracks;
-  TriangulationSummary triangulation;
+  TriangulationSummary initial_triangulation;  // from the poses the step starts from
+  TriangulationSummary triangulation;          // of every track again, after the first solve
   BundleSummary bundle;
   nlohmann::json ToJson() const;
 };
