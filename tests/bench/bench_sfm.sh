@@ -45,7 +45,10 @@ PY
 for scene in "${scenes[@]}"; do
   block="$work/$scene"
   python3 "$here/strecha_block.py" "$data/$scene" "$block" --seed 1 > /dev/null
-  fx=$(python3 -c "import json; s=json.load(open('$block/block.json'))['sensors'][0]; print(s['fx'], s['fy'], s['cx']-0.5, s['cy']-0.5, sep=',')")
+  # COLMAP puts the centre of the top-left pixel at (0.5, 0.5), as block.json does (its features
+  # carry the +0.5): the block's principal point as it is. (Was − 0.5, a half-pixel error in the
+  # baseline's calibration.)
+  fx=$(python3 -c "import json; s=json.load(open('$block/block.json'))['sensors'][0]; print(s['fx'], s['fy'], s['cx'], s['cy'], sep=',')")
 
   # COLMAP: SIFT, exhaustive matching, incremental mapper; known K held fixed as for citymesh.
   db="$work/$scene.db"; sparse="$work/$scene-colmap"; mkdir -p "$sparse"

@@ -136,10 +136,11 @@ class PipelineTinyTest(unittest.TestCase):
                           "cross_seconds": cross["seconds"],
                           "terrestrial_images_with_15_aerial_ties":
                               self.summary["terrestrial_images_with_15_aerial_ties"]}))
-        # 2-5 images with 130-230 links measured since the rig fix (6-11 before; not
-        # understood yet, issue 4); the joint adjustment keeps most of them.
-        self.assertGreaterEqual(cross["linked_images"], 2, cross["linked_images"])
-        self.assertGreater(self.summary["cross_links"], 60, self.summary["cross_links"])
+        # 15-17 images with 650-920 links in the joint adjustment measured since the guided NCC
+        # judges uniqueness by local maxima (2-5 images and 130-230 links before); only the two
+        # nadir images of tiny see the street, so most MMS side cameras cannot be linked.
+        self.assertGreaterEqual(cross["linked_images"], 8, cross["linked_images"])
+        self.assertGreater(self.summary["cross_links"], 300, self.summary["cross_links"])
 
 
     def test_glb_passes_the_khronos_validator(self):

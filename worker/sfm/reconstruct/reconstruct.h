@@ -57,10 +57,12 @@ struct SfmOptions {
   TriangulationOptions retriangulation = {.max_reprojection_error_px = 4.0, .min_angle_deg = 1.0};
   BundleOptions bundle;  // rig_constraint switched on by default below
 
-  // Step 3. On tiny seed 7 it links 2–5 of the 87 terrestrial images (MMS cameras facing the
-  // street and the façades the obliques see; the alley is hidden from the air) with 130–230
-  // links in about 20 s; the joint adjustment then brings the MMS block from 0.056 m
-  // (terrestrial-only, held by its priors and the GCPs it sees) to 0.042–0.046 m of the truth.
+  // Step 3. On tiny seed 7 it links 15–17 of the 87 terrestrial images with 650–920 links in
+  // about 20 s, on small seed 7 117 of 391 (30 %); the joint adjustment then brings the MMS block
+  // from 0.056 m (terrestrial-only, held by its priors and the GCPs it sees) to 0.048–0.051 m of
+  // the truth on tiny, from 0.054 to 0.030 m on small. Most images that stay unlinked face
+  // façades no aerial image sees (the alley; on tiny the obliques miss the street altogether, on
+  // small only one side of it is seen by an oblique).
   // Off: the blocks are tied only by their priors and the GCPs both see.
   bool cross_platform = true;
   // The surface the cross matching renders: the sparse aerial points plus, unless max_neighbors
