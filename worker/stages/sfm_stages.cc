@@ -77,6 +77,7 @@ absl::StatusOr<nlohmann::json> RunSfmStage(const core::StageContext& context) {
                           .Read("cross_platform", &options.cross_platform)
                           .Read("cross_dsm_cell_m", &options.cross.dsm_cell_m)
                           .Read("cross_dsm_percentile", &options.cross.dsm_percentile)
+                          .Read("cross_guided_recall_mode", &options.cross.guided_recall_mode)
                           .Read("cross_dense_neighbors", &options.aerial_surface.max_neighbors)
                           .Read("min_alignment_links", &options.min_alignment_links)
                           .Read("rig_constraint", &options.bundle.rig_constraint)

@@ -541,9 +541,7 @@ absl::StatusOr<PassResult> SolvePass(const BundleOptions& options, Reconstructio
     group(options.refine_principal_point, {2, 3});
     group(options.refine_radial, {4, 5, 6});
     group(options.refine_tangential, {7, 8});
-    const bool held = std::find(options.hold_intrinsics_of.begin(), options.hold_intrinsics_of.end(),
-                                rec.sensors[s].sensor.platform) != options.hold_intrinsics_of.end();
-    if (held || fixed.size() == static_cast<size_t>(Intrinsics::kNumParams)) {
+    if (fixed.size() == static_cast<size_t>(Intrinsics::kNumParams)) {
       problem.SetParameterBlockConstant(k);
       continue;
     }

@@ -58,9 +58,6 @@ struct BundleOptions {
 
   // --- interior orientation per sensor
   bool refine_intrinsics = true;  // false holds every sensor's calibration fixed
-  // The sensors of these platforms keep their current calibration (the joint step holds the
-  // aerial calibration its own block estimated; see SfmOptions).
-  std::vector<api::Platform> hold_intrinsics_of;
   bool refine_focal = true, refine_principal_point = true;
   bool refine_radial = true, refine_tangential = true;
   // Calibration prior σ per group; ≤ 0 means no prior on that group. The defaults are loose

@@ -333,32 +333,43 @@ class CrossMatcher {
     view.image.convertTo(synth_f, CV_32F);
     view.valid.convertTo(valid_f, CV_32F, 1.0 / 255);
     const cv::Mat footprint_ones = cv::Mat::ones(2 * r + 1, 2 * r + 1, CV_32F);
+    const bool recall = options_.guided_recall_mode;
     const NccPeakOptions peak_options{.min_ncc = options_.guided_min_ncc,
-                                      .uniqueness = options_.guided_uniqueness};
+                                      .uniqueness = options_.guided_uniqueness,
+                                      .rivals_are_local_maxima = recall};
     const int n = 2 * r + 1, m = n + 2 * search;
     for (size_t i = 0; i < corners.size(); ++i) {
       const cv::Point2f c = corners[i], q0 = predicted[i];
       if (c.x < r || c.y < r || c.x >= real.cols - r - 1 || c.y >= real.rows - r - 1) continue;
-      // The search window, clipped to the synthetic view: the views are small (~100 aerial px)
-      // and many of their corners lie within a window's width of the border.
+      // The search window. In recall mode it is clipped to the synthetic view (the views are
+      // small, ~100 aerial px, and many corners lie within a window's width of the border) and
+      // needs only one template's worth of aerial pixels; otherwise it must fit whole and be
+      // ≥ 90 % on the aerial image.
       const int qx = static_cast<int>(std::lround(q0.x)), qy = static_cast<int>(std::lround(q0.y));
+      if (!recall && (qx - m / 2 < 0 || qy - m / 2 < 0 || qx + m / 2 + 1 > view.image.cols ||
+                      qy + m / 2 + 1 > view.image.rows)) {
+        continue;
+      }
       const int x0 = std::max(0, qx - m / 2), y0 = std::max(0, qy - m / 2);
       const int x1 = std::min(view.image.cols, qx + m / 2 + 1);
       const int y1 = std::min(view.image.rows, qy + m / 2 + 1);
       if (x1 - x0 < n + 2 || y1 - y0 < n + 2) continue;
       const cv::Rect window(x0, y0, x1 - x0, y1 - y0);
-      if (cv::countNonZero(view.valid(window)) < n * n) continue;
+      const int shown = cv::countNonZero(view.valid(window));
+      if (shown < (recall ? n * n : static_cast<int>(0.9 * window.area()))) continue;
       cv::Mat templ, score, footprint;
       cv::getRectSubPix(real_f, cv::Size(n, n), c, templ);
       cv::Scalar mean, stddev;
       cv::meanStdDev(templ, mean, stddev);
       if (stddev[0] < 3.0) continue;
       cv::matchTemplate(synth_f(window), templ, score, cv::TM_CCOEFF_NORMED);
-      // Only positions whose template footprint lies on what the aerial image shows: the black
-      // of the rest would correlate with any edge. (Was: the whole window ≥ 90 % shown, which
-      // dropped most corners near an occlusion.)
-      cv::matchTemplate(valid_f(window), footprint_ones, footprint, cv::TM_CCORR);
-      score.setTo(kNotScored, footprint < 0.9f * n * n);
+      // Recall mode: only positions whose template footprint lies on what the aerial image shows
+      // are scored (the black of the rest would correlate with any edge), instead of the window
+      // test above, which drops most corners near an occlusion.
+      if (recall) {
+        cv::matchTemplate(valid_f(window), footprint_ones, footprint, cv::TM_CCORR);
+        score.setTo(kNotScored, footprint < 0.9f * n * n);
+      }
       const auto peak = FindNccPeak(score, peak_options);
       if (!peak) continue;
       // Score (x, y) is the template centred on window pixel (x + r, y + r).

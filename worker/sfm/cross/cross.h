@@ -76,6 +76,18 @@ struct CrossMatchOptions {
   int guided_search_px = 16;
   double guided_min_ncc = 0.5;
   double guided_uniqueness = 0.05;
+  // Recall mode of the guided matching: uniqueness judged against the other LOCAL MAXIMA of the
+  // NCC map (the main peak's shoulder counted as a rival before), search windows clipped to the
+  // view instead of skipped near its border, only positions whose template lies on what the
+  // aerial image shows scored (instead of ≥ 90 % of the window shown). sfm-cross-probe, true
+  // terrestrial poses: small seed 7 (every 4th image) 19 → 41 of 98 linked, 1,004 → 3,004 links,
+  // 99.4 → 99.3 % correct; tiny seed 7 3 → 9 of 87, 91 % correct. In the pipeline on tiny 15–17
+  // linked instead of 2–6, on small 117 instead of 62 of 391 (backpack 0.18 → 0.11 m). Off by
+  // default: the joint adjustment does not yet withstand the wrong links among the new ones —
+  // on tiny they moved the aerial cameras from 0.025 to 0.029–0.035 m, the aerial dense points
+  // from 0.63 to 0.9–1.4 GSD (median) and once the MMS block to 0.10 m; holding the aerial
+  // block fixed in the joint step did not cure it.
+  bool guided_recall_mode = false;
   // A match is dropped when its displacement (real → synthetic) differs by more than this from
   // the median of its 6 nearest matches' (synthetic px).
   double smoothness_px = 3.0;

@@ -149,6 +149,7 @@ int main(int argc, char** argv) {
   app.add_option("--guided-radius", options.guided_radius_px);
   app.add_option("--guided-unique", options.guided_uniqueness);
   app.add_option("--corners", options.guided_max_corners);
+  app.add_option("--recall-mode", options.guided_recall_mode, "CrossMatchOptions::guided_recall_mode");
   app.add_option("--smooth", options.smoothness_px);
   app.add_option("--pose-threshold", options.pose_threshold_px);
   app.add_option("--keep-unrefined", options.keep_unrefined);

@@ -31,10 +31,15 @@ std::optional<NccPeak> FindNccPeak(const cv::Mat& score, const NccPeakOptions& o
   if (left == kNotScored || right == kNotScored || up == kNotScored || down == kNotScored) {
     return std::nullopt;
   }
-  cv::Mat dilated;
-  cv::dilate(score, dilated, cv::Mat());
-  cv::Mat others(score.size(), CV_32F, cv::Scalar(kNotScored));
-  score.copyTo(others, score >= dilated);
+  cv::Mat others;
+  if (options.rivals_are_local_maxima) {
+    cv::Mat dilated;
+    cv::dilate(score, dilated, cv::Mat());
+    others = cv::Mat(score.size(), CV_32F, cv::Scalar(kNotScored));
+    score.copyTo(others, score >= dilated);
+  } else {
+    others = score.clone();
+  }
   cv::circle(others, loc, options.own_radius_px, cv::Scalar(kNotScored), cv::FILLED);
   double second;
   cv::minMaxLoc(others, nullptr, &second);

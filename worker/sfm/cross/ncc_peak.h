@@ -19,6 +19,8 @@ struct NccPeakOptions {
   double uniqueness = 0.05;
   // Local maxima within this distance of the best (px) are part of it (a flat or split top).
   int own_radius_px = 2;
+  // false: every position outside own_radius_px is a rival (the stricter rule it replaced).
+  bool rivals_are_local_maxima = true;
 };
 
 struct NccPeak {

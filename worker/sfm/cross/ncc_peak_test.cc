@@ -33,6 +33,9 @@ TEST(FindNccPeak, AcceptsABroadSinglePeakAtSubPixel) {
   EXPECT_NEAR(peak->position.x, 16.3, 0.15);
   EXPECT_NEAR(peak->position.y, 12.0, 0.15);
   EXPECT_NEAR(peak->score, 0.9, 0.01);
+  NccPeakOptions strict;
+  strict.rivals_are_local_maxima = false;
+  EXPECT_FALSE(FindNccPeak(score, strict).has_value()) << "the stricter rule rejects it";
 }
 
 TEST(FindNccPeak, RejectsARepeatedPattern) {

@@ -694,14 +694,8 @@ absl::StatusOr<SfmSummary> RunSfm(const SfmOptions& options, const SfmInputs& in
     // result is the separately adjusted blocks, with a warning.
     std::vector<ReconImage> before_joint = rec.images;
     std::vector<ReconSensor> sensors_before_joint = rec.sensors;
-    // The aerial calibration stays as the aerial block (with its GCPs) estimated it: the cross
-    // links are matched at the aerial resolution and a wrong one bends the camera it lands in;
-    // with the links free to adjust it, the aerial block of tiny seed 7 went from 0.025 to
-    // 0.032–0.035 m and its dense points from 0.63 to 1.2–1.4 aerial GSD (median).
-    SfmOptions joint_options = options;
-    joint_options.bundle.hold_intrinsics_of.push_back(api::Platform::kAerial);
     absl::StatusOr<SfmStepSummary> step =
-        AdjustStep(joint_options, "joint", rec, pairs, features, step_progress);
+        AdjustStep(options, "joint", rec, pairs, features, step_progress);
     if (step.ok()) {
       DropWeakImages(options, rec, everything, "joint");
       summary.registered_by_rig += RegisterByRig(options, rec, everything);

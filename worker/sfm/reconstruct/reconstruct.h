@@ -57,10 +57,10 @@ struct SfmOptions {
   TriangulationOptions retriangulation = {.max_reprojection_error_px = 4.0, .min_angle_deg = 1.0};
   BundleOptions bundle;  // rig_constraint switched on by default below
 
-  // Step 3. On tiny seed 7 it links 15–17 of the 87 terrestrial images with 650–920 links in
-  // about 20 s, on small seed 7 117 of 391 (30 %); the joint adjustment then brings the MMS block
-  // from 0.056 m (terrestrial-only, held by its priors and the GCPs it sees) to 0.048–0.051 m of
-  // the truth on tiny, from 0.054 to 0.030 m on small. Most images that stay unlinked face
+  // Step 3. On tiny seed 7 it links 2–6 of the 87 terrestrial images with 130–230 links in
+  // about 20 s (15–17 with cross.guided_recall_mode; on small 117 instead of 62 of 391); the
+  // joint adjustment then brings the MMS block from 0.056 m (terrestrial-only, held by its priors
+  // and the GCPs it sees) to 0.042–0.046 m of the truth. Most images that stay unlinked face
   // façades no aerial image sees (the alley; on tiny the obliques miss the street altogether, on
   // small only one side of it is seen by an oblique).
   // Off: the blocks are tied only by their priors and the GCPs both see.
