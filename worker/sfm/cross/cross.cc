@@ -94,12 +94,6 @@ std::optional<Eigen::Vector2d> MapAt(const SyntheticView& view, double x, double
 }
 
 // Sub-pixel offset of a 1D peak from three samples (parabola through them).
-double ParabolaPeak(double left, double centre, double right) {
-  const double denom = left - 2 * centre + right;
-  if (std::abs(denom) < 1e-12) return 0;
-  return std::clamp(0.5 * (left - right) / denom, -0.5, 0.5);
-}
-
 struct Link {
   Eigen::Vector2d terrestrial_px;  // block convention, full resolution
   int terrestrial_keypoint = -1;   // snapped keypoint, −1 = append
@@ -294,9 +288,9 @@ class CrossMatcher {
     }
     if (best < options_.min_ncc) return std::nullopt;
     const double sx =
-        ParabolaPeak(score.at<float>(loc.y, loc.x - 1), best, score.at<float>(loc.y, loc.x + 1));
+        ParabolaOffset(score.at<float>(loc.y, loc.x - 1), best, score.at<float>(loc.y, loc.x + 1));
     const double sy =
-        ParabolaPeak(score.at<float>(loc.y - 1, loc.x), best, score.at<float>(loc.y + 1, loc.x));
+        ParabolaOffset(score.at<float>(loc.y - 1, loc.x), best, score.at<float>(loc.y + 1, loc.x));
     const Eigen::Vector2d offset(loc.x - search + sx, loc.y - search + sy);
     return std::make_pair(a_px + offset, best);
   }
@@ -331,9 +325,9 @@ class CrossMatcher {
     cv::Mat real_f, synth_f, valid_f;
     real.convertTo(real_f, CV_32F);
     view.image.convertTo(synth_f, CV_32F);
-    view.valid.convertTo(valid_f, CV_32F, 1.0 / 255);
-    const cv::Mat footprint_ones = cv::Mat::ones(2 * r + 1, 2 * r + 1, CV_32F);
     const bool recall = options_.guided_recall_mode;
+    if (recall) view.valid.convertTo(valid_f, CV_32F, 1.0 / 255);  // footprints, recall mode only
+    const cv::Mat footprint_ones = cv::Mat::ones(2 * r + 1, 2 * r + 1, CV_32F);
     const NccPeakOptions peak_options{.min_ncc = options_.guided_min_ncc,
                                       .uniqueness = options_.guided_uniqueness,
                                       .rivals_are_local_maxima = recall};

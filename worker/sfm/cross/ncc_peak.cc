@@ -5,15 +5,11 @@
 #include <opencv2/imgproc.hpp>
 
 namespace citymesh::sfm::cross {
-namespace {
-
 double ParabolaOffset(double left, double centre, double right) {
   const double denom = left - 2 * centre + right;
   if (std::abs(denom) < 1e-12) return 0;
   return std::clamp(0.5 * (left - right) / denom, -0.5, 0.5);
 }
-
-}  // namespace
 
 std::optional<NccPeak> FindNccPeak(const cv::Mat& score, const NccPeakOptions& options) {
   if (score.empty() || score.type() != CV_32F || score.cols < 3 || score.rows < 3) {

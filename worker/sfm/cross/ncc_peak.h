@@ -11,6 +11,9 @@ namespace citymesh::sfm::cross {
 // is ≥ −1, so this never wins.
 inline constexpr float kNotScored = -2.0f;
 
+// Sub-pixel offset (−0.5..0.5) of the vertex of the parabola through three samples of a peak.
+double ParabolaOffset(double left, double centre, double right);
+
 struct NccPeakOptions {
   double min_ncc = 0.5;
   // The best peak must beat every OTHER local maximum by this margin. Only local maxima count:

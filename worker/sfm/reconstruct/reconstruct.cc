@@ -86,11 +86,11 @@ absl::StatusOr<SfmStepSummary> AdjustStep(const SfmOptions& options, const std::
   absl::StatusOr<TriangulationSummary> triangulated =
       TriangulateTracks(options.initial_triangulation, *observations, rec, track_progress);
   if (!triangulated.ok()) return triangulated.status();
-  step.triangulation = *triangulated;
+  step.initial_triangulation = *triangulated;
   if (rec.points.empty()) {
     return absl::FailedPreconditionError(
         absl::StrCat(name, " step: no tie point could be triangulated from ", step.tracks.tracks,
-                     " tracks (", step.triangulation.ToJson().dump(), ")"));
+                     " tracks (", step.initial_triangulation.ToJson().dump(), ")"));
   }
   SubProgress first_progress(progress, 0.1, 0.6);
   absl::StatusOr<BundleSummary> first = RunBundleAdjustment(options.bundle, rec, first_progress);
@@ -110,7 +110,6 @@ absl::StatusOr<SfmStepSummary> AdjustStep(const SfmOptions& options, const std::
         absl::StrCat(name, " step: no tie point could be triangulated from the adjusted poses (",
                      retriangulated->ToJson().dump(), ")"));
   }
-  step.initial_triangulation = step.triangulation;
   step.triangulation = *retriangulated;
 
   SubProgress second_progress(progress, 0.65, 1.0);
