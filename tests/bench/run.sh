@@ -13,6 +13,7 @@ if [ -x "$top/tests/sim/bench_sim.sh" ]; then
 fi
 bash "$here/bench_sfm.sh" "$build"
 bash "$here/bench_dense.sh" "$build"
+bash "$here/bench_mesh_tiles.sh" "$build"
 bash "$here/bench_texture.sh" "$build"
 bash "$here/bench_preprocess.sh" "$build"
 bash "$here/bench_fuzz.sh" "$build"

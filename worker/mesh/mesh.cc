@@ -154,6 +154,45 @@ TrimCounts Trim(const PointIndex& index, const std::vector<float>& spacing,
   return counts;
 }
 
+// Points (and their normals) of one tile, with or without its overlap band.
+struct TilePoints {
+  std::vector<Eigen::Vector3f> positions, normals;
+};
+
+TilePoints GatherTile(const std::vector<Eigen::Vector3f>& positions,
+                      const std::vector<Eigen::Vector3f>& normals, const TileBox& tile,
+                      double margin) {
+  TilePoints out;
+  for (size_t i = 0; i < positions.size(); ++i) {
+    if (margin > 0 ? tile.ContainsWithin(positions[i], margin) : tile.Contains(positions[i])) {
+      out.positions.push_back(positions[i]);
+      out.normals.push_back(normals[i]);
+    }
+  }
+  return out;
+}
+
+// One tile's levels of detail, each from the one before (cheaper, and the levels nest).
+absl::Status SimplifyTile(const dense::TriangleMesh& tile_mesh, const TileBox& tile,
+                          const MeshOptions& options, std::vector<dense::TriangleMesh>& lods,
+                          std::vector<double>& lod_seconds) {
+  const std::vector<SeamPlane> seams = SeamPlanesOf(tile);
+  const dense::TriangleMesh* source = &tile_mesh;
+  dense::TriangleMesh previous;
+  for (size_t i = 0; i < options.lod_face_fractions.size(); ++i) {
+    const Clock::time_point start = Clock::now();
+    const int64_t target = std::max<int64_t>(
+        1, std::llround(options.lod_face_fractions[i] * static_cast<double>(tile_mesh.faces.size())));
+    auto simplified = SimplifyMesh(*source, target, seams);
+    if (!simplified.ok()) return simplified.status();
+    AppendMesh(*simplified, lods[i]);
+    lod_seconds[i] += SecondsSince(start);
+    previous = std::move(*simplified);
+    source = &previous;
+  }
+  return absl::OkStatus();
+}
+
 absl::StatusOr<MeshSummary> RunMeshUnguarded(const MeshOptions& options, const MeshInputs& inputs,
                                              Progress& progress) {
   const Clock::time_point start = Clock::now();
@@ -184,6 +223,8 @@ absl::StatusOr<MeshSummary> RunMeshUnguarded(const MeshOptions& options, const M
     positions.push_back(p.position);
     normals.push_back(p.normal / length);
   }
+  cloud->points.clear();
+  cloud->points.shrink_to_fit();
   // Fewer points than this cannot describe a surface Poisson could fit.
   constexpr size_t kMinPoints = 16;
   if (positions.size() < kMinPoints) {
@@ -194,55 +235,120 @@ absl::StatusOr<MeshSummary> RunMeshUnguarded(const MeshOptions& options, const M
   }
   summary.seconds_read = SecondsSince(start);
 
-  // --- Spacing and depth ---
+  // --- Tiles and the spacing of the points (one kd-tree per tile) ---
   progress.Report(0.05, "measuring the point spacing");
   Clock::time_point step = Clock::now();
-  const PointIndex index(positions);
-  std::vector<float> spacing = LocalSpacing(index, positions, options.spacing_neighbors);
-  summary.median_spacing_m = Median(spacing);
+  const std::vector<TileBox> tiles =
+      PlanTiles(positions, {.tile_size_m = options.tile_size_m,
+                            .max_points = options.max_tile_points,
+                            .min_tile_m = 4.0});
+  const bool tiled = tiles.size() > 1;
+  {
+    std::vector<float> all_spacing;
+    all_spacing.reserve(positions.size());
+    for (const TileBox& tile : tiles) {
+      const TilePoints core = tiled ? GatherTile(positions, normals, tile, 0) : TilePoints{};
+      const std::vector<Eigen::Vector3f>& points = tiled ? core.positions : positions;
+      if (points.empty()) continue;
+      const PointIndex index(points);
+      const std::vector<float> spacing = LocalSpacing(index, points, options.spacing_neighbors);
+      all_spacing.insert(all_spacing.end(), spacing.begin(), spacing.end());
+    }
+    summary.median_spacing_m = Median(std::move(all_spacing));
+  }
   if (!(summary.median_spacing_m > 0)) {
     return absl::FailedPreconditionError(
         "mesh: the points of the cloud coincide (median spacing 0); nothing to mesh");
   }
   const float spacing_cap =
       static_cast<float>(options.max_spacing_ratio * summary.median_spacing_m);
-  for (float& s : spacing) s = std::min(s, spacing_cap);
-  Eigen::Vector3f lo = positions[0], hi = positions[0];
-  for (const auto& p : positions) {
-    lo = lo.cwiseMin(p);
-    hi = hi.cwiseMax(p);
-  }
-  const double extent = (hi - lo).maxCoeff();
-  summary.poisson_depth = options.depth > 0
-                              ? options.depth
-                              : ChoosePoissonDepth(extent, summary.median_spacing_m, options);
+  summary.tile_overlap_m =
+      !tiled ? 0
+             : (options.tile_overlap_m > 0 ? options.tile_overlap_m
+                                           : options.tile_overlap_spacings * summary.median_spacing_m);
   summary.seconds_spacing = SecondsSince(step);
 
-  // --- Poisson ---
-  progress.Report(0.1, absl::StrCat("Poisson reconstruction of ", positions.size(),
-                                    " points at depth ", summary.poisson_depth));
-  step = Clock::now();
-  internal::PoissonParameters parameters;
-  parameters.depth = summary.poisson_depth;
-  parameters.point_weight = options.point_weight;
-  parameters.samples_per_node = options.samples_per_node;
-  parameters.threads = options.threads;
-  auto poisson = internal::ReconstructPoisson(positions, normals, parameters);
-  if (!poisson.ok()) return poisson.status();
-  dense::TriangleMesh mesh = std::move(poisson->mesh);
-  summary.poisson_messages = poisson->messages;
-  summary.poisson_faces = static_cast<int64_t>(mesh.faces.size());
-  summary.poisson_vertices = static_cast<int64_t>(mesh.vertices.size());
-  summary.seconds_poisson = SecondsSince(step);
+  // --- Per tile: Poisson, trim, cut, levels of detail ---
+  dense::TriangleMesh mesh;
+  std::vector<dense::TriangleMesh> lods(options.lod_face_fractions.size());
+  std::vector<double> lod_seconds(options.lod_face_fractions.size(), 0.0);
+  for (size_t t = 0; t < tiles.size(); ++t) {
+    const Clock::time_point tile_start = Clock::now();
+    const TileBox& box = tiles[t];
+    const auto tile_progress = [&](double within, const std::string& message) {
+      progress.Report(0.1 + 0.85 * (static_cast<double>(t) + within) /
+                                static_cast<double>(tiles.size()),
+                      tiled ? absl::StrCat("tile ", t + 1, "/", tiles.size(), ": ", message)
+                            : message);
+    };
+    MeshTileSummary tile_summary{.box = box};
+    TilePoints band = tiled ? GatherTile(positions, normals, box, summary.tile_overlap_m)
+                            : TilePoints{};
+    const std::vector<Eigen::Vector3f>& tile_positions = tiled ? band.positions : positions;
+    const std::vector<Eigen::Vector3f>& tile_normals = tiled ? band.normals : normals;
+    tile_summary.meshed_points = static_cast<int64_t>(tile_positions.size());
+    for (const auto& p : tile_positions) tile_summary.points += box.Contains(p) ? 1 : 0;
+    if (tile_positions.size() < kMinPoints) {
+      summary.tiles.push_back(tile_summary);  // too few to mesh: left empty
+      continue;
+    }
 
-  // --- Trim ---
-  step = Clock::now();
-  if (options.trim) {
-    progress.Report(0.6, "trimming surface without point support");
-    const TrimCounts counts = Trim(index, spacing, options, mesh);
-    summary.faces_removed_by_distance = counts.by_distance;
-    summary.faces_removed_by_support = counts.by_support;
-    summary.faces_removed_by_component = counts.by_component;
+    step = Clock::now();
+    const PointIndex index(tile_positions);
+    std::vector<float> spacing = LocalSpacing(index, tile_positions, options.spacing_neighbors);
+    for (float& s : spacing) s = std::min(s, spacing_cap);
+    Eigen::Vector3f lo = tile_positions[0], hi = tile_positions[0];
+    for (const auto& p : tile_positions) {
+      lo = lo.cwiseMin(p);
+      hi = hi.cwiseMax(p);
+    }
+    tile_summary.poisson_depth =
+        options.depth > 0 ? options.depth
+                          : ChoosePoissonDepth((hi - lo).maxCoeff(), summary.median_spacing_m,
+                                               options);
+    summary.poisson_depth = std::max(summary.poisson_depth, tile_summary.poisson_depth);
+    summary.seconds_spacing += SecondsSince(step);
+
+    tile_progress(0.0, absl::StrCat("Poisson reconstruction of ", tile_positions.size(),
+                                    " points at depth ", tile_summary.poisson_depth));
+    step = Clock::now();
+    internal::PoissonParameters parameters;
+    parameters.depth = tile_summary.poisson_depth;
+    parameters.point_weight = options.point_weight;
+    parameters.samples_per_node = options.samples_per_node;
+    parameters.threads = options.threads;
+    auto poisson = internal::ReconstructPoisson(tile_positions, tile_normals, parameters);
+    if (!poisson.ok()) return poisson.status();
+    dense::TriangleMesh tile_mesh = std::move(poisson->mesh);
+    summary.poisson_messages += poisson->messages;
+    tile_summary.poisson_faces = static_cast<int64_t>(tile_mesh.faces.size());
+    summary.poisson_faces += tile_summary.poisson_faces;
+    summary.poisson_vertices += static_cast<int64_t>(tile_mesh.vertices.size());
+    summary.seconds_poisson += SecondsSince(step);
+
+    step = Clock::now();
+    if (options.trim) {
+      tile_progress(0.6, "trimming surface without point support");
+      const TrimCounts counts = Trim(index, spacing, options, tile_mesh);
+      summary.faces_removed_by_distance += counts.by_distance;
+      summary.faces_removed_by_support += counts.by_support;
+      summary.faces_removed_by_component += counts.by_component;
+    }
+    if (tiled) summary.faces_removed_by_tile_cut += ClipMeshToTile(tile_mesh, box);
+    summary.seconds_trim += SecondsSince(step);
+    tile_summary.faces = static_cast<int64_t>(tile_mesh.faces.size());
+
+    if (!tile_mesh.faces.empty()) {
+      step = Clock::now();
+      tile_progress(0.75, "simplifying to the levels of detail");
+      if (absl::Status s = SimplifyTile(tile_mesh, box, options, lods, lod_seconds); !s.ok()) {
+        return s;
+      }
+      summary.seconds_simplify += SecondsSince(step);
+      AppendMesh(tile_mesh, mesh);
+    }
+    tile_summary.seconds = SecondsSince(tile_start);
+    summary.tiles.push_back(tile_summary);
   }
   if (mesh.faces.empty()) {
     return absl::FailedPreconditionError(absl::StrCat(
@@ -254,59 +360,44 @@ absl::StatusOr<MeshSummary> RunMeshUnguarded(const MeshOptions& options, const M
   summary.faces = static_cast<int64_t>(mesh.faces.size());
   summary.vertices = static_cast<int64_t>(mesh.vertices.size());
   summary.area_m2 = Area(mesh);
-  summary.seconds_trim = SecondsSince(step);
 
   // --- Write ---
   step = Clock::now();
-  progress.Report(0.7, "writing mesh.ply");
+  progress.Report(0.95, "writing mesh.ply and its levels of detail");
   std::filesystem::create_directories(inputs.output_dir, ec);
   if (ec) {
     return absl::FailedPreconditionError(
         absl::StrCat("mesh: cannot create ", inputs.output_dir.string(), ": ", ec.message()));
   }
+  const std::string tiles_note =
+      tiled ? absl::StrCat(", ", tiles.size(), " tiles cut along their edges") : std::string();
   mesh.comments = cloud->comments;
-  mesh.comments.push_back(
-      absl::StrCat("citymesh mesh: screened Poisson depth ", summary.poisson_depth, ", trimmed"));
+  mesh.comments.push_back(absl::StrCat("citymesh mesh: screened Poisson depth ",
+                                       summary.poisson_depth, ", trimmed", tiles_note));
   if (absl::Status s = dense::WriteMeshPly(inputs.output_dir / "mesh.ply", mesh); !s.ok()) {
     return s;
   }
-  summary.seconds_write = SecondsSince(step);
-
-  // --- Levels of detail ---
-  step = Clock::now();
-  const dense::TriangleMesh* source = &mesh;
-  dense::TriangleMesh previous;
-  for (size_t i = 0; i < options.lod_face_fractions.size(); ++i) {
-    const Clock::time_point lod_start = Clock::now();
+  for (size_t i = 0; i < lods.size(); ++i) {
     MeshLodSummary lod;
     lod.file = absl::StrCat("mesh_lod", i + 1, ".ply");
     lod.face_fraction = options.lod_face_fractions[i];
-    progress.Report(0.75 + 0.25 * static_cast<double>(i) /
-                               static_cast<double>(options.lod_face_fractions.size()),
-                    absl::StrCat("simplifying to ", lod.file));
-    const int64_t target =
-        std::max<int64_t>(1, std::llround(lod.face_fraction * static_cast<double>(summary.faces)));
-    // Each level starts from the previous one: cheaper, and the levels nest.
-    auto simplified = SimplifyMesh(*source, target);
-    if (!simplified.ok()) return simplified.status();
-    simplified->comments = cloud->comments;
-    simplified->comments.push_back(absl::StrCat("citymesh mesh level of detail ", i + 1, ": ",
-                                                lod.face_fraction, " of faces"));
-    if (absl::Status s = dense::WriteMeshPly(inputs.output_dir / lod.file, *simplified); !s.ok()) {
+    lods[i].comments = cloud->comments;
+    lods[i].comments.push_back(absl::StrCat("citymesh mesh level of detail ", i + 1, ": ",
+                                            lod.face_fraction, " of faces", tiles_note));
+    if (absl::Status s = dense::WriteMeshPly(inputs.output_dir / lod.file, lods[i]); !s.ok()) {
       return s;
     }
-    lod.faces = static_cast<int64_t>(simplified->faces.size());
-    lod.vertices = static_cast<int64_t>(simplified->vertices.size());
-    lod.area_m2 = Area(*simplified);
-    lod.seconds = SecondsSince(lod_start);
+    lod.faces = static_cast<int64_t>(lods[i].faces.size());
+    lod.vertices = static_cast<int64_t>(lods[i].vertices.size());
+    lod.area_m2 = Area(lods[i]);
+    lod.seconds = lod_seconds[i];
     summary.lods.push_back(lod);
-    previous = std::move(*simplified);
-    source = &previous;
   }
-  summary.seconds_simplify = SecondsSince(step);
+  summary.seconds_write = SecondsSince(step);
   summary.seconds_total = SecondsSince(start);
   progress.Report(
-      1.0, absl::StrCat("mesh: ", summary.faces, " faces, ", summary.components, " components"));
+      1.0, absl::StrCat("mesh: ", summary.faces, " faces, ", summary.components, " components",
+                        tiled ? absl::StrCat(", ", tiles.size(), " tiles") : std::string()));
   return summary;
 }
 
@@ -341,6 +432,19 @@ absl::Status MeshOptions::Check() const {
   if (trim_support_points < 1) {
     return FieldError("trim_support_points", "must be at least 1", trim_support_points);
   }
+  if (max_tile_points < 1000) {
+    return FieldError("max_tile_points", "must be at least 1000",
+                      static_cast<double>(max_tile_points));
+  }
+  if (!(tile_size_m >= 0) || !std::isfinite(tile_size_m)) {
+    return FieldError("tile_size_m", "must be 0 (adaptive) or positive", tile_size_m);
+  }
+  if (!(tile_overlap_m >= 0) || !std::isfinite(tile_overlap_m)) {
+    return FieldError("tile_overlap_m", "must be 0 (from the spacing) or positive", tile_overlap_m);
+  }
+  if (!(tile_overlap_spacings > 0) || !std::isfinite(tile_overlap_spacings)) {
+    return FieldError("tile_overlap_spacings", "must be positive", tile_overlap_spacings);
+  }
   if (min_component_faces < 0) {
     return FieldError("min_component_faces", "must be non-negative", min_component_faces);
   }
@@ -367,6 +471,19 @@ nlohmann::json MeshSummary::ToJson() const {
                         {"area_m2", lod.area_m2},
                         {"seconds", lod.seconds}});
   }
+  // A tile's bounds, null on the plan's outer (unbounded) sides.
+  const auto bound = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
+  nlohmann::json tile_json = nlohmann::json::array();
+  for (const auto& tile : tiles) {
+    tile_json.push_back({{"min_xy", {bound(tile.box.lo.x()), bound(tile.box.lo.y())}},
+                         {"max_xy", {bound(tile.box.hi.x()), bound(tile.box.hi.y())}},
+                         {"points", tile.points},
+                         {"meshed_points", tile.meshed_points},
+                         {"poisson_depth", tile.poisson_depth},
+                         {"poisson_faces", tile.poisson_faces},
+                         {"faces", tile.faces},
+                         {"seconds", tile.seconds}});
+  }
   return {{"input_points", input_points},
           {"points_without_normal", points_without_normal},
           {"median_spacing_m", median_spacing_m},
@@ -377,7 +494,10 @@ nlohmann::json MeshSummary::ToJson() const {
           {"faces_removed",
            {{"distance", faces_removed_by_distance},
             {"support", faces_removed_by_support},
-            {"component", faces_removed_by_component}}},
+            {"component", faces_removed_by_component},
+            {"tile_cut", faces_removed_by_tile_cut}}},
+          {"tile_overlap_m", tile_overlap_m},
+          {"tiles", tile_json},
           {"faces", faces},
           {"vertices", vertices},
           {"components", components},

@@ -26,6 +26,7 @@
 #include "nlohmann/json.hpp"
 #include "worker/core/progress.h"
 #include "worker/dense/cloud/cloud.h"
+#include "worker/mesh/tiles.h"
 
 namespace citymesh::mesh {
 
@@ -64,6 +65,21 @@ struct MeshOptions {
   // islands Poisson grew around outliers, and fragments of the invented surface.
   int min_component_faces = 100;  // ≥ 0
 
+  // --- Tiles (tiles.h) ---
+  // Poisson's octree and CGAL's edge collapse need memory in proportion to the points and faces
+  // they hold, so a large cloud is meshed tile by tile: a quadtree over the ground plane whose
+  // cells are split while they hold more than max_tile_points points (cells stay ≥ 4 m), or,
+  // with tile_size_m > 0, a regular grid of squares of that side. Each tile is meshed from its
+  // points and those within tile_overlap_m around it, trimmed, and cut at its edges; the levels
+  // of detail keep the cut edges. So a task's peak memory follows max_tile_points, not the
+  // block. A cloud within the budget is one tile: the stage as without tiles.
+  int64_t max_tile_points = 2'000'000;  // ≥ 1000
+  double tile_size_m = 0;               // ≥ 0; 0 = the adaptive quadtree
+  // The band of neighbouring points each tile is meshed with, so that its surface at the cut is
+  // the one the whole cloud gives; 0 = tile_overlap_spacings × the median point spacing.
+  double tile_overlap_m = 0;          // ≥ 0
+  double tile_overlap_spacings = 40;  // > 0
+
   // --- Levels of detail ---
   // Face count of LOD i+1 as a fraction of the full mesh, strictly decreasing in (0, 1). CGAL's
   // edge collapse (Lindstrom–Turk cost and placement, which weights borders to stay in place).
@@ -86,12 +102,22 @@ struct MeshLodSummary {
   double seconds = 0;
 };
 
+struct MeshTileSummary {
+  TileBox box;                  // ±infinity on the plan's outer sides (null in JSON)
+  int64_t points = 0;           // inside the tile
+  int64_t meshed_points = 0;    // with the overlap band
+  int poisson_depth = 0;
+  int64_t poisson_faces = 0;
+  int64_t faces = 0;            // after trimming and the cut, in mesh.ply
+  double seconds = 0;
+};
+
 struct MeshSummary {
   int64_t input_points = 0;
   int64_t points_without_normal = 0;  // not used by Poisson
   double median_spacing_m = 0;        // of the local spacing (see MeshOptions)
-  int poisson_depth = 0;
-  int64_t poisson_faces = 0;
+  int poisson_depth = 0;  // the deepest tile's
+  int64_t poisson_faces = 0;  // summed over the tiles, like the counts below
   int64_t poisson_vertices = 0;
   // PoissonRecon prints a line per non-manifold spot it meets ("Vertex pair not in list"); they
   // are kept off stdout (the stage's progress channel) and counted here.
@@ -99,9 +125,14 @@ struct MeshSummary {
   int64_t faces_removed_by_distance = 0;  // no input point within the distance
   int64_t faces_removed_by_support = 0;   // a point within it, but fewer than trim_support_points
   int64_t faces_removed_by_component = 0;
+  int64_t faces_removed_by_tile_cut = 0;  // outside their tile (meshed in the overlap band)
+  // Summed over the tiles; the trimming counts include faces in the overlap bands, which each
+  // tile meshes again.
+  std::vector<MeshTileSummary> tiles;
+  double tile_overlap_m = 0;  // used (0 for one tile)
   int64_t faces = 0;  // of mesh.ply
   int64_t vertices = 0;
-  int components = 0;  // connected pieces of mesh.ply
+  int components = 0;  // connected pieces of mesh.ply (a piece across a tile seam counts twice)
   double area_m2 = 0;
   std::vector<MeshLodSummary> lods;
   double seconds_read = 0, seconds_spacing = 0, seconds_poisson = 0, seconds_trim = 0,
@@ -128,9 +159,11 @@ std::vector<int> FaceComponents(const dense::TriangleMesh& mesh, int* component_
 void CompactVertices(dense::TriangleMesh& mesh);
 
 // Edge collapse to about `target_faces` faces (CGAL Surface_mesh_simplification). Non-manifold
-// spots are split first so CGAL gets a valid surface mesh. InvalidArgument for an empty mesh or
-// target_faces < 1; Internal when CGAL throws.
+// spots are split first so CGAL gets a valid surface mesh. Edges lying on one of `fixed_planes`
+// (a tile's seams, see tiles.h) and their vertices stay as they are. InvalidArgument for an
+// empty mesh or target_faces < 1; Internal when CGAL throws.
 absl::StatusOr<dense::TriangleMesh> SimplifyMesh(const dense::TriangleMesh& mesh,
-                                                 int64_t target_faces);
+                                                 int64_t target_faces,
+                                                 const std::vector<SeamPlane>& fixed_planes = {});
 
 }  // namespace citymesh::mesh

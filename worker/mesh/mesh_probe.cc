@@ -5,10 +5,12 @@
 //
 //   mesh_probe --truth truth/mesh.ply --out /tmp/probe [--per-m2 400] [--noise 0.01]
 //              [--cloud dense.ply] [--no-trim] [--depth 0] [--max-depth 11]
+//              [--max-tile-points 2000000] [--tile-size 0]
 #include <CLI/CLI.hpp>
 #include <Eigen/Geometry>
 #include <chrono>
 #include <cstdio>
+#include <fstream>
 #include <iostream>
 #include <random>
 #include <sstream>
@@ -70,6 +72,15 @@ dense::DenseCloud Sample(const dense::TriangleMesh& mesh, double per_m2, double 
   return cloud;
 }
 
+double PeakRssMb() {
+  std::ifstream status("/proc/self/status");
+  std::string line;
+  while (std::getline(status, line)) {
+    if (line.rfind("VmHWM:", 0) == 0) return std::stod(line.substr(6)) / 1024.0;  // kB
+  }
+  return -1;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -90,6 +101,9 @@ int main(int argc, char** argv) {
   app.add_option("--depth", options.depth, "Poisson depth, 0 = auto");
   app.add_option("--max-depth", options.max_depth, "cap of the automatic depth");
   app.add_option("--trim-factor", options.trim_distance_factor, "trim_distance_factor");
+  app.add_option("--max-tile-points", options.max_tile_points,
+                 "mesh tile by tile above this many points");
+  app.add_option("--tile-size", options.tile_size_m, "regular tiles of this side, m (0 = adaptive)");
   app.add_option("--box", box_values, "crop the truth to xmin ymin zmin xmax ymax zmax (local)")
       ->expected(6);
   CLI11_PARSE(app, argc, argv);
@@ -141,6 +155,9 @@ int main(int argc, char** argv) {
     std::cerr << summary.status() << "\n";
     return 1;
   }
+  // The process's peak resident memory so far (the mesh stage's, as nothing heavier ran before
+  // it), from /proc; -1 where there is no /proc.
+  const double peak_rss_mb = PeakRssMb();
   auto result = dense::ReadMeshPly(std::filesystem::path(out_dir) / "mesh.ply");
   if (!result.ok()) {
     std::cerr << result.status() << "\n";
@@ -161,6 +178,8 @@ int main(int argc, char** argv) {
   for (const auto& p : check.points) check_points.push_back(p.position.cast<double>());
   nlohmann::json out;
   out["summary"] = summary->ToJson();
+  out["peak_rss_mb"] = peak_rss_mb;
+  out["seconds"] = summary->seconds_total;
   auto to_truth = evaluate::PointToMeshDistances(result->vertices, *truth);
   auto from_truth = evaluate::PointToMeshDistances(check_points, *result);
   if (to_truth.ok()) out["mesh_to_truth"] = evaluate::ComputeDistanceStats(*to_truth).ToJson();

@@ -8,6 +8,7 @@
 #include <fstream>
 #include <iostream>
 #include <random>
+#include <algorithm>
 
 #include "worker/evaluate/surface_distance.h"
 
@@ -223,6 +224,112 @@ TEST_F(OpenSceneTest, LevelsOfDetailShrinkWithBoundedError) {
     EXPECT_LT(from_truth.mean, 0.015);
     EXPECT_LT(from_truth.p95, 0.04);
     EXPECT_NEAR(MeshAreaInBox(*lod, SceneBox()), MeshAreaInBox(full, SceneBox()), 0.05 * kTrueArea);
+  }
+}
+
+// Vertices lying exactly on the plane coordinate[axis] = value (where the tile cut put them),
+// each with the side of the plane its faces are on (−1 or +1).
+struct SeamVertex {
+  Eigen::Vector3d position;
+  int side = 0;
+};
+std::vector<SeamVertex> SeamVertices(const dense::TriangleMesh& mesh, int axis, double seam) {
+  // The PLY files hold floats: the seam's value as written.
+  const double value = static_cast<float>(seam);
+  std::vector<int> side(mesh.vertices.size(), 0);
+  for (const auto& f : mesh.faces) {
+    const double centroid =
+        (mesh.vertices[f[0]][axis] + mesh.vertices[f[1]][axis] + mesh.vertices[f[2]][axis]) / 3;
+    for (uint32_t v : f) {
+      if (mesh.vertices[v][axis] == value && centroid != value) side[v] = centroid < value ? -1 : 1;
+    }
+  }
+  std::vector<SeamVertex> out;
+  for (size_t v = 0; v < mesh.vertices.size(); ++v) {
+    if (side[v] != 0) out.push_back({mesh.vertices[v], side[v]});
+  }
+  return out;
+}
+
+TEST_F(OpenSceneTest, TilesMeetAlongTheirSeamsAndGiveTheWholeMesh) {
+  // The same cloud in a 2 × 2 grid of tiles (the seams cross the ground and both walls).
+  MeshOptions options;
+  options.tile_size_m = 2.05;
+  RecordingProgress progress;
+  auto tiled = RunMesh(options, {*dir_ / "dense.ply", *dir_ / "tiled"}, progress);
+  ASSERT_TRUE(tiled.ok()) << tiled.status();
+  std::cerr << "tiled: " << tiled->ToJson().dump() << "\n";
+  ASSERT_EQ(tiled->tiles.size(), 4u);
+  int64_t points = 0;
+  for (const MeshTileSummary& t : tiled->tiles) {
+    points += t.points;
+    EXPECT_GT(t.meshed_points, t.points);  // the overlap band
+    EXPECT_GT(t.faces, 0);
+  }
+  EXPECT_EQ(points, summary_->input_points);
+  EXPECT_NEAR(tiled->tile_overlap_m, 40 * tiled->median_spacing_m, 1e-9);
+  EXPECT_GT(tiled->faces_removed_by_tile_cut, 0);
+  EXPECT_NEAR(tiled->median_spacing_m, summary_->median_spacing_m, 0.05 * summary_->median_spacing_m);
+
+  auto read = dense::ReadMeshPly(*dir_ / "tiled" / "mesh.ply");
+  ASSERT_TRUE(read.ok()) << read.status();
+  const dense::TriangleMesh& mesh = *read;
+  const dense::TriangleMesh whole = Read("mesh.ply");
+  // As close to the truth as the untiled mesh, and as complete, near the seams too.
+  const DistanceStats to_truth = Distances(mesh.vertices, TrueScene());
+  const DistanceStats from_truth = Distances(*truth_points_, mesh);
+  std::cerr << "tiled → truth " << to_truth.ToJson().dump() << "\ntruth → tiled "
+            << from_truth.ToJson().dump() << "\n";
+  EXPECT_LT(to_truth.mean, 0.01);
+  EXPECT_LT(to_truth.p95, 0.025);
+  EXPECT_LT(from_truth.mean, 0.01);
+  EXPECT_LT(from_truth.p95, 0.025);
+  const double seam = tiled->tiles[0].box.hi.x();
+  std::vector<Eigen::Vector3d> near_seams;
+  for (const auto& p : *truth_points_) {
+    if (std::abs(p.x() - seam) < 0.05 || std::abs(p.y() - tiled->tiles[0].box.hi.y()) < 0.05) {
+      near_seams.push_back(p);
+    }
+  }
+  ASSERT_GT(near_seams.size(), 100u);
+  const DistanceStats seam_holes = Distances(near_seams, mesh);
+  std::cerr << "truth near the seams → tiled " << seam_holes.ToJson().dump() << "\n";
+  EXPECT_LT(seam_holes.p95, 0.025);
+  EXPECT_NEAR(MeshAreaInBox(mesh, SceneBox()), MeshAreaInBox(whole, SceneBox()), 0.03 * kTrueArea);
+
+  // The two sides of a seam end on the same line: the crack between them is narrower than the
+  // mesh's edges (vertex-to-vertex distance over-states it by up to half an edge).
+  for (int axis = 0; axis < 2; ++axis) {
+    const std::vector<SeamVertex> on_seam =
+        SeamVertices(mesh, axis, tiled->tiles[0].box.hi[axis]);
+    std::vector<double> gaps;
+    for (const SeamVertex& a : on_seam) {
+      double best = INFINITY;
+      for (const SeamVertex& b : on_seam) {
+        if (b.side != a.side) best = std::min(best, (a.position - b.position).norm());
+      }
+      if (std::isfinite(best)) gaps.push_back(best);
+    }
+    ASSERT_GT(gaps.size(), 50u) << "axis " << axis;
+    std::sort(gaps.begin(), gaps.end());
+    const double median = gaps[gaps.size() / 2], p95 = gaps[gaps.size() * 95 / 100];
+    std::cerr << "seam " << axis << ": " << on_seam.size() << " vertices, gap median " << median
+              << " m, p95 " << p95 << " m\n";
+    EXPECT_LT(median, tiled->median_spacing_m);
+    EXPECT_LT(p95, 2 * tiled->median_spacing_m);
+  }
+
+  // The levels of detail keep every seam vertex of the full mesh, so their tiles meet too.
+  auto lod1 = dense::ReadMeshPly(*dir_ / "tiled" / "mesh_lod1.ply");
+  ASSERT_TRUE(lod1.ok()) << lod1.status();
+  EXPECT_NEAR(static_cast<double>(lod1->faces.size()) / mesh.faces.size(), 0.25, 0.03);
+  const std::vector<SeamVertex> full_seam = SeamVertices(mesh, 0, seam);
+  const std::vector<SeamVertex> lod_seam = SeamVertices(*lod1, 0, seam);
+  ASSERT_EQ(lod_seam.size(), full_seam.size());
+  for (size_t i = 0; i < full_seam.size(); ++i) {
+    bool found = false;
+    for (const SeamVertex& l : lod_seam) found = found || l.position == full_seam[i].position;
+    EXPECT_TRUE(found) << "seam vertex " << full_seam[i].position.transpose() << " lost in LOD 1";
   }
 }
 

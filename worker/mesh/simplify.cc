@@ -5,7 +5,9 @@
 #include <CGAL/Polygon_mesh_processing/polygon_soup_to_polygon_mesh.h>
 #include <CGAL/Polygon_mesh_processing/repair_polygon_soup.h>
 #include <CGAL/Surface_mesh.h>
+#include <CGAL/Surface_mesh_simplification/Policies/Edge_collapse/Constrained_placement.h>
 #include <CGAL/Surface_mesh_simplification/Policies/Edge_collapse/Count_ratio_stop_predicate.h>
+#include <CGAL/Surface_mesh_simplification/Policies/Edge_collapse/LindstromTurk_placement.h>
 #include <CGAL/Surface_mesh_simplification/edge_collapse.h>
 
 #include <array>
@@ -27,7 +29,8 @@ namespace SMS = CGAL::Surface_mesh_simplification;
 }  // namespace
 
 absl::StatusOr<dense::TriangleMesh> SimplifyMesh(const dense::TriangleMesh& mesh,
-                                                 int64_t target_faces) {
+                                                 int64_t target_faces,
+                                                 const std::vector<SeamPlane>& fixed_planes) {
   if (mesh.faces.empty()) return absl::InvalidArgumentError("cannot simplify an empty mesh");
   if (target_faces < 1) {
     return absl::InvalidArgumentError(
@@ -56,7 +59,33 @@ absl::StatusOr<dense::TriangleMesh> SimplifyMesh(const dense::TriangleMesh& mesh
     if (static_cast<double>(target_faces) < faces) {
       // Edges and faces of a triangle mesh fall in proportion, so a face ratio is an edge ratio.
       SMS::Count_ratio_stop_predicate<SurfaceMesh> stop(static_cast<double>(target_faces) / faces);
-      SMS::edge_collapse(surface, stop);
+      if (fixed_planes.empty()) {
+        SMS::edge_collapse(surface, stop);
+      } else {
+        // Seam vertices (on a seam plane, where the clipping put them exactly) must stay, so the
+        // neighbouring tile's level still meets them. Every edge that touches one is kept: an
+        // edge next to a kept one collapses onto their common vertex (Constrained_placement).
+        // Keeping only the edges along the seam is not enough: on a wall the seam vertices lie
+        // on a straight line, and collapsing the next row onto them leaves triangles of three
+        // seam vertices, flat in the seam plane.
+        const auto on_seam = [&](const Point& p) {
+          for (const SeamPlane& plane : fixed_planes) {
+            if (p[plane.axis] == plane.value) return true;
+          }
+          return false;
+        };
+        auto constrained =
+            surface.add_property_map<SurfaceMesh::Edge_index, bool>("e:seam", false).first;
+        for (auto e : surface.edges()) {
+          constrained[e] = on_seam(surface.point(surface.source(surface.halfedge(e)))) ||
+                           on_seam(surface.point(surface.target(surface.halfedge(e))));
+        }
+        SMS::Constrained_placement<SMS::LindstromTurk_placement<SurfaceMesh>, decltype(constrained)>
+            placement(constrained);
+        SMS::edge_collapse(
+            surface, stop,
+            CGAL::parameters::edge_is_constrained_map(constrained).get_placement(placement));
+      }
     }
     surface.collect_garbage();
 

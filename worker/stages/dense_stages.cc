@@ -193,6 +193,10 @@ absl::StatusOr<nlohmann::json> RunMeshStage(const core::StageContext& context) {
                           .Read("trim_distance_factor", &options.trim_distance_factor)
                           .Read("trim_support_points", &options.trim_support_points)
                           .Read("min_component_faces", &options.min_component_faces)
+                          .Read("max_tile_points", &options.max_tile_points)
+                          .Read("tile_size_m", &options.tile_size_m)
+                          .Read("tile_overlap_m", &options.tile_overlap_m)
+                          .Read("tile_overlap_spacings", &options.tile_overlap_spacings)
                           .Finish();
   if (!read.ok()) return read;
   if (absl::Status s = options.Check(); !s.ok()) return absl::InvalidArgumentError(s.message());

@@ -45,6 +45,19 @@ JobOptionsReader& JobOptionsReader::Read(const std::string& name, int* value) {
   return *this;
 }
 
+JobOptionsReader& JobOptionsReader::Read(const std::string& name, int64_t* value) {
+  if (const nlohmann::json* m = Member(name)) {
+    // An unsigned value beyond int64's range is not an integer nlohmann reports as signed.
+    if (m->is_number_integer() && !(m->is_number_unsigned() && m->get<uint64_t>() >
+                                        static_cast<uint64_t>(std::numeric_limits<int64_t>::max()))) {
+      *value = m->get<int64_t>();
+    } else {
+      Fail(name, "an integer");
+    }
+  }
+  return *this;
+}
+
 JobOptionsReader& JobOptionsReader::Read(const std::string& name, double* value) {
   if (const nlohmann::json* m = Member(name)) {
     if (m->is_number() && std::isfinite(m->get<double>())) {

@@ -4,6 +4,7 @@
 // typo in a job request fails loudly instead of silently running with the default.
 #pragma once
 
+#include <cstdint>
 #include <set>
 #include <string>
 
@@ -19,6 +20,7 @@ class JobOptionsReader {
 
   // Each overwrites *value when the member is present and has the right type.
   JobOptionsReader& Read(const std::string& name, int* value);
+  JobOptionsReader& Read(const std::string& name, int64_t* value);
   JobOptionsReader& Read(const std::string& name, double* value);
   JobOptionsReader& Read(const std::string& name, bool* value);
   JobOptionsReader& Read(const std::string& name, std::string* value);

@@ -57,5 +57,24 @@ TEST(JobOptionsReader, NamesTheFieldOfATypeErrorOrUnknownMember) {
   EXPECT_NE(not_object.message().find("/options/features: expected an object"), std::string::npos);
 }
 
+TEST(JobOptionsReader, ReadsSixtyFourBitIntegers) {
+  int64_t points = 2'000'000;
+  EXPECT_TRUE(JobOptionsReader({{"mesh", {{"max_tile_points", 5'000'000'000}}}}, "mesh")
+                  .Read("max_tile_points", &points)
+                  .Finish()
+                  .ok());
+  EXPECT_EQ(points, 5'000'000'000);
+  for (const nlohmann::json& bad :
+       {nlohmann::json(2.5), nlohmann::json("many"), nlohmann::json(18'446'744'073'709'551'615u)}) {
+    int64_t kept = 7;
+    EXPECT_FALSE(JobOptionsReader({{"mesh", {{"max_tile_points", bad}}}}, "mesh")
+                     .Read("max_tile_points", &kept)
+                     .Finish()
+                     .ok())
+        << bad;
+    EXPECT_EQ(kept, 7);
+  }
+}
+
 }  // namespace
 }  // namespace citymesh::stages
