@@ -6,7 +6,8 @@
 # tile by tile (max_tile_points = TILE_POINTS). Prints one JSON line per run and a summary line:
 # peak resident memory and time per point for both, the tiled/whole ratios, and the growth of
 # the tiled peak per doubling of the area (bounded tiles: ≈ 1).
-# Usage: bench_mesh_tiles.sh BUILD_DIR [SEED]   (env TILE_POINTS, default 400000; SIDE_M, 40)
+# Usage: bench_mesh_tiles.sh BUILD_DIR [SEED]   (env TILE_POINTS, default 400000; SIDE_M, 40;
+#        BLOCK, an existing simulated small block instead of simulating one)
 set -euo pipefail
 build="$(cd "${1:-build}" && pwd)"
 seed="${2:-7}"
@@ -16,8 +17,11 @@ side="${SIDE_M:-40}"
 work="$(mktemp -d "${TMPDIR:-/tmp}/citymesh-bench-mesh-tiles.XXXXXX")"
 trap 'rm -rf "$work"' EXIT
 
-block="$work/small$seed"
-"$bin/citymesh-simulate" --preset small --seed "$seed" --out "$block" >/dev/null
+block="${BLOCK:-}"
+if [ -z "$block" ]; then
+  block="$work/small$seed"
+  "$bin/citymesh-simulate" --preset small --seed "$seed" --out "$block" >/dev/null
+fi
 
 python3 - "$bin" "$block" "$work" "$tile_points" "$side" <<'EOF'
 import json, math, subprocess, sys
@@ -44,9 +48,9 @@ for scale in (1, 2, 4):
                      "poisson_depth": s["poisson_depth"], "faces": s["faces"],
                      "peak_rss_mb": round(r["peak_rss_mb"], 1), "seconds": round(r["seconds"], 2),
                      "us_per_point": round(1e6 * r["seconds"] / s["input_points"], 2),
-                     "mesh_to_truth_mean_m": r["mesh_to_truth"]["mean"],
-                     "truth_to_mesh_mean_m": r["truth_to_mesh"]["mean"],
-                     "truth_to_mesh_p95_m": r["truth_to_mesh"]["p95"],
+                     "mesh_to_truth_mean_m": r["mesh_to_truth"]["mean_m"],
+                     "truth_to_mesh_mean_m": r["truth_to_mesh"]["mean_m"],
+                     "truth_to_mesh_p95_m": r["truth_to_mesh"]["p95_m"],
                      "area_ratio": r["area_ratio"]}
     row["peak_rss_ratio_tiled_to_whole"] = round(row["tiled"]["peak_rss_mb"] / row["whole"]["peak_rss_mb"], 3)
     row["time_ratio_tiled_to_whole"] = round(row["tiled"]["seconds"] / row["whole"]["seconds"], 3)

@@ -11,6 +11,7 @@
 #include <chrono>
 #include <cmath>
 #include <exception>
+#include <memory>
 #include <numeric>
 #include <system_error>
 
@@ -243,18 +244,25 @@ absl::StatusOr<MeshSummary> RunMeshUnguarded(const MeshOptions& options, const M
                             .max_points = options.max_tile_points,
                             .min_tile_m = 4.0});
   const bool tiled = tiles.size() > 1;
-  {
+  // One tile: its index and spacing are the whole cloud's, made once.
+  std::unique_ptr<PointIndex> whole_index;
+  std::vector<float> whole_spacing;
+  if (tiled) {
     std::vector<float> all_spacing;
     all_spacing.reserve(positions.size());
     for (const TileBox& tile : tiles) {
-      const TilePoints core = tiled ? GatherTile(positions, normals, tile, 0) : TilePoints{};
-      const std::vector<Eigen::Vector3f>& points = tiled ? core.positions : positions;
-      if (points.empty()) continue;
-      const PointIndex index(points);
-      const std::vector<float> spacing = LocalSpacing(index, points, options.spacing_neighbors);
+      const TilePoints core = GatherTile(positions, normals, tile, 0);
+      if (core.positions.empty()) continue;
+      const PointIndex index(core.positions);
+      const std::vector<float> spacing =
+          LocalSpacing(index, core.positions, options.spacing_neighbors);
       all_spacing.insert(all_spacing.end(), spacing.begin(), spacing.end());
     }
     summary.median_spacing_m = Median(std::move(all_spacing));
+  } else {
+    whole_index = std::make_unique<PointIndex>(positions);
+    whole_spacing = LocalSpacing(*whole_index, positions, options.spacing_neighbors);
+    summary.median_spacing_m = Median(whole_spacing);
   }
   if (!(summary.median_spacing_m > 0)) {
     return absl::FailedPreconditionError(
@@ -266,6 +274,20 @@ absl::StatusOr<MeshSummary> RunMeshUnguarded(const MeshOptions& options, const M
       !tiled ? 0
              : (options.tile_overlap_m > 0 ? options.tile_overlap_m
                                            : options.tile_overlap_spacings * summary.median_spacing_m);
+  // The finest Poisson cell the tiles share (see below): the whole cloud's without max_depth.
+  double cell_target_m = 0;
+  if (tiled) {
+    Eigen::Vector3f lo = positions[0], hi = positions[0];
+    for (const auto& p : positions) {
+      lo = lo.cwiseMin(p);
+      hi = hi.cwiseMax(p);
+    }
+    MeshOptions uncapped = options;
+    uncapped.max_depth = 30;
+    const double extent = (hi - lo).maxCoeff();
+    cell_target_m =
+        1.1 * extent / std::ldexp(1.0, ChoosePoissonDepth(extent, summary.median_spacing_m, uncapped));
+  }
   summary.seconds_spacing = SecondsSince(step);
 
   // --- Per tile: Poisson, trim, cut, levels of detail ---
@@ -294,18 +316,35 @@ absl::StatusOr<MeshSummary> RunMeshUnguarded(const MeshOptions& options, const M
     }
 
     step = Clock::now();
-    const PointIndex index(tile_positions);
-    std::vector<float> spacing = LocalSpacing(index, tile_positions, options.spacing_neighbors);
+    std::unique_ptr<PointIndex> tile_index =
+        tiled ? std::make_unique<PointIndex>(tile_positions) : std::move(whole_index);
+    const PointIndex& index = *tile_index;
+    std::vector<float> spacing =
+        tiled ? LocalSpacing(index, tile_positions, options.spacing_neighbors)
+              : std::move(whole_spacing);
     for (float& s : spacing) s = std::min(s, spacing_cap);
     Eigen::Vector3f lo = tile_positions[0], hi = tile_positions[0];
     for (const auto& p : tile_positions) {
       lo = lo.cwiseMin(p);
       hi = hi.cwiseMax(p);
     }
-    tile_summary.poisson_depth =
-        options.depth > 0 ? options.depth
-                          : ChoosePoissonDepth((hi - lo).maxCoeff(), summary.median_spacing_m,
-                                               options);
+    const double tile_extent = std::max<double>((hi - lo).maxCoeff(), 1e-6);
+    double poisson_scale = 1.1;
+    if (!tiled || options.depth > 0) {
+      tile_summary.poisson_depth =
+          options.depth > 0 ? options.depth
+                            : ChoosePoissonDepth(tile_extent, summary.median_spacing_m, options);
+    } else {
+      // Every tile gets the same finest cell, the one the whole cloud would get without the
+      // depth cap: the smallest depth whose cell fits with Poisson's 1.1 margin, and the cube
+      // grown (scale 1.1–2.2) so the cell is exactly that. (Each tile's own depth rounds its
+      // cell anywhere between ½ and 1 × the target, so neighbouring tiles would differ.)
+      const int depth = static_cast<int>(std::ceil(std::log2(1.1 * tile_extent / cell_target_m)));
+      tile_summary.poisson_depth = std::clamp(depth, options.min_depth, options.max_depth);
+      poisson_scale = std::max(1.1, std::ldexp(cell_target_m, tile_summary.poisson_depth) /
+                                        tile_extent);
+    }
+    tile_summary.cell_m = poisson_scale * tile_extent / std::ldexp(1.0, tile_summary.poisson_depth);
     summary.poisson_depth = std::max(summary.poisson_depth, tile_summary.poisson_depth);
     summary.seconds_spacing += SecondsSince(step);
 
@@ -314,6 +353,7 @@ absl::StatusOr<MeshSummary> RunMeshUnguarded(const MeshOptions& options, const M
     step = Clock::now();
     internal::PoissonParameters parameters;
     parameters.depth = tile_summary.poisson_depth;
+    parameters.scale = poisson_scale;
     parameters.point_weight = options.point_weight;
     parameters.samples_per_node = options.samples_per_node;
     parameters.threads = options.threads;
@@ -480,6 +520,7 @@ nlohmann::json MeshSummary::ToJson() const {
                          {"points", tile.points},
                          {"meshed_points", tile.meshed_points},
                          {"poisson_depth", tile.poisson_depth},
+                         {"cell_m", tile.cell_m},
                          {"poisson_faces", tile.poisson_faces},
                          {"faces", tile.faces},
                          {"seconds", tile.seconds}});

@@ -78,7 +78,7 @@ struct MeshOptions {
   // The band of neighbouring points each tile is meshed with, so that its surface at the cut is
   // the one the whole cloud gives; 0 = tile_overlap_spacings × the median point spacing.
   double tile_overlap_m = 0;          // ≥ 0
-  double tile_overlap_spacings = 40;  // > 0
+  double tile_overlap_spacings = 20;  // > 0
 
   // --- Levels of detail ---
   // Face count of LOD i+1 as a fraction of the full mesh, strictly decreasing in (0, 1). CGAL's
@@ -107,6 +107,7 @@ struct MeshTileSummary {
   int64_t points = 0;           // inside the tile
   int64_t meshed_points = 0;    // with the overlap band
   int poisson_depth = 0;
+  double cell_m = 0;            // Poisson's finest cell
   int64_t poisson_faces = 0;
   int64_t faces = 0;            // after trimming and the cut, in mesh.ply
   double seconds = 0;

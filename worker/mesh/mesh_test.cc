@@ -267,7 +267,7 @@ TEST_F(OpenSceneTest, TilesMeetAlongTheirSeamsAndGiveTheWholeMesh) {
     EXPECT_GT(t.faces, 0);
   }
   EXPECT_EQ(points, summary_->input_points);
-  EXPECT_NEAR(tiled->tile_overlap_m, 40 * tiled->median_spacing_m, 1e-9);
+  EXPECT_NEAR(tiled->tile_overlap_m, 20 * tiled->median_spacing_m, 1e-9);
   EXPECT_GT(tiled->faces_removed_by_tile_cut, 0);
   EXPECT_NEAR(tiled->median_spacing_m, summary_->median_spacing_m, 0.05 * summary_->median_spacing_m);
 

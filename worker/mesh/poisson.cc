@@ -82,6 +82,7 @@ absl::StatusOr<PoissonResult> ReconstructPoisson(const std::vector<Eigen::Vector
   pcl::Poisson<pcl::PointNormal> poisson;
   poisson.setInputCloud(cloud);
   poisson.setDepth(parameters.depth);
+  poisson.setScale(static_cast<float>(parameters.scale));
   poisson.setPointWeight(static_cast<float>(parameters.point_weight));
   poisson.setSamplesPerNode(static_cast<float>(parameters.samples_per_node));
   poisson.setThreads(parameters.threads);

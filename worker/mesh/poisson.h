@@ -13,6 +13,10 @@ namespace citymesh::mesh::internal {
 
 struct PoissonParameters {
   int depth = 8;
+  // Side of Poisson's cube over the side of the points' bounding cube (PoissonRecon's default
+  // 1.1); the finest cell is scale × extent / 2^depth. Tiles set it so every tile gets the same
+  // cell (mesh.cc).
+  double scale = 1.1;
   double point_weight = 4.0;
   double samples_per_node = 1.5;
   int threads = 0;  // 0 = all cores

@@ -160,8 +160,15 @@ absl::StatusOr<ImageFeatures> ExtractFeatures(const FeaturesOptions& options, co
     const cv::KeyPoint& kp = cv_keypoints[order[k]];
     Keypoint out;
     // OpenCV pixel centres are integers; +0.5 gives the corner-origin convention, then scale up.
-    out.x = static_cast<float>((kp.pt.x + 0.5) / sx);
-    out.y = static_cast<float>((kp.pt.y + 0.5) / sy);
+    // And −0.25: OpenCV's SIFT (4.6, Debian 12) doubles the image first with a half-pixel-
+    // aligned bilinear resize, so a doubled-image pixel j lies at j/2 − 0.25 in the input, but
+    // it maps keypoints back as j/2 (every octave comes from the doubled image): its positions
+    // are 0.25 px right of and below the truth (measured: 0.24–0.26 px on Gaussian blobs; test
+    // KeypointsAreUnbiased). Uncorrected, that is a principal-point error of 0.25 px over the
+    // whole block (on Strecha fountain-P11, centre RMSE 3.9 mm instead of ~3.1).
+    constexpr double kOpenCvSiftOffsetPx = -0.25;
+    out.x = static_cast<float>((kp.pt.x + 0.5 + kOpenCvSiftOffsetPx) / sx);
+    out.y = static_cast<float>((kp.pt.y + 0.5 + kOpenCvSiftOffsetPx) / sy);
     out.scale = static_cast<float>(kp.size / 2.0 / scale);  // KeyPoint::size is 2σ
     out.orientation = static_cast<float>(kp.angle * std::numbers::pi / 180.0);
     features.keypoints.push_back(out);

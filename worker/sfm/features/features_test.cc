@@ -116,6 +116,54 @@ TEST(ExtractFeatures, DownscaledKeypointsAreAtFullResolution) {
   }
 }
 
+TEST(ExtractFeatures, KeypointsAreUnbiased) {
+  // Dark Gaussian blobs (σ 3 px) at sub-pixel positions (corner-origin convention, as the
+  // keypoints are), at full resolution: the keypoint on each blob is within a few hundredths
+  // of a pixel of its centre, with no common offset (OpenCV's own positions are 0.25 px off).
+  const int width = 640, height = 480;
+  const double blob_sigma_px = 3.0;
+  std::vector<cv::Point2d> centres;
+  for (int r = 0; r < 4; ++r) {
+    for (int c = 0; c < 5; ++c)
+      centres.push_back({60.0 + c * 120 + 0.13 * r + 0.07 * c, 60.0 + r * 110 + 0.29 * c});
+  }
+  cv::Mat image(height, width, CV_32F, cv::Scalar(0.9));
+  for (int row = 0; row < height; ++row) {
+    float* p = image.ptr<float>(row);
+    for (int col = 0; col < width; ++col) {
+      for (const cv::Point2d& c : centres) {
+        const double dx = col + 0.5 - c.x, dy = row + 0.5 - c.y;
+        if (std::abs(dx) > 6 * blob_sigma_px || std::abs(dy) > 6 * blob_sigma_px) continue;
+        p[col] -= 0.8 * std::exp(-(dx * dx + dy * dy) / (2 * blob_sigma_px * blob_sigma_px));
+      }
+    }
+  }
+  cv::Mat image8;
+  image.convertTo(image8, CV_8U, 255);
+  absl::StatusOr<ImageFeatures> features = ExtractFeatures(FeaturesOptions{}, image8, cv::Mat());
+  ASSERT_TRUE(features.ok());
+  double sum_dx = 0, sum_dy = 0;
+  int found = 0;
+  for (const cv::Point2d& c : centres) {
+    const Keypoint* best = nullptr;
+    for (const Keypoint& kp : features->keypoints) {
+      if (best == nullptr || std::hypot(kp.x - c.x, kp.y - c.y) < std::hypot(best->x - c.x, best->y - c.y))
+        best = &kp;
+    }
+    ASSERT_NE(best, nullptr);
+    const double dx = best->x - c.x, dy = best->y - c.y;
+    if (std::hypot(dx, dy) > 1.0) continue;  // no keypoint on this blob
+    EXPECT_LT(std::abs(dx), 0.1) << "blob at " << c.x << " " << c.y;
+    EXPECT_LT(std::abs(dy), 0.1) << "blob at " << c.x << " " << c.y;
+    sum_dx += dx;
+    sum_dy += dy;
+    ++found;
+  }
+  ASSERT_GE(found, 15);
+  EXPECT_LT(std::abs(sum_dx / found), 0.03);
+  EXPECT_LT(std::abs(sum_dy / found), 0.03);
+}
+
 TEST(RunFeatures, WritesEveryImageAndNamesBadOnes) {
   const fs::path dir =
       fs::temp_directory_path() / ("citymesh_features_" + std::to_string(getpid()));
