@@ -163,9 +163,10 @@ absl::StatusOr<ImageFeatures> ExtractFeatures(const FeaturesOptions& options, co
     // And −0.25: OpenCV's SIFT (4.6, Debian 12) doubles the image first with a half-pixel-
     // aligned bilinear resize, so a doubled-image pixel j lies at j/2 − 0.25 in the input, but
     // it maps keypoints back as j/2 (every octave comes from the doubled image): its positions
-    // are 0.25 px right of and below the truth (measured: 0.24–0.26 px on Gaussian blobs; test
-    // KeypointsAreUnbiased). Uncorrected, that is a principal-point error of 0.25 px over the
-    // whole block (on Strecha fountain-P11, centre RMSE 3.9 mm instead of ~3.1).
+    // are 0.25 px right of and below the truth (measured: 0.23–0.26 px on Gaussian blobs of σ
+    // 1.5–12 px; test KeypointsAreUnbiased). Uncorrected, that is a principal-point error of
+    // 0.25 px over the whole block (Strecha fountain-P11, bench_sfm.sh: centre RMSE 3.94 →
+    // 3.85 mm, rotation RMSE 0.064° → 0.052° with the correction).
     constexpr double kOpenCvSiftOffsetPx = -0.25;
     out.x = static_cast<float>((kp.pt.x + 0.5 + kOpenCvSiftOffsetPx) / sx);
     out.y = static_cast<float>((kp.pt.y + 0.5 + kOpenCvSiftOffsetPx) / sy);
