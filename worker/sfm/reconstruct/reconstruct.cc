@@ -100,22 +100,43 @@ absl::StatusOr<SfmStepSummary> AdjustStep(const SfmOptions& options, const std::
   // first triangulation rejects most tracks and drops the observations of the others that
   // disagree with those poses; re-triangulating only the rejected tracks kept those losses (on
   // fountain-P11, 36.8 k of the 51.8 k track elements reached the final adjustment).
-  rec.points.clear();
-  SubProgress retry_progress(progress, 0.6, 0.65);
-  absl::StatusOr<TriangulationSummary> retriangulated =
-      TriangulateTracks(options.retriangulation, *observations, rec, retry_progress);
-  if (!retriangulated.ok()) return retriangulated.status();
-  if (rec.points.empty()) {
-    return absl::FailedPreconditionError(
-        absl::StrCat(name, " step: no tie point could be triangulated from the adjusted poses (",
-                     retriangulated->ToJson().dump(), ")"));
+  // Repeated while it gains (SfmOptions::retriangulation_rounds): each round's poses let the
+  // next re-triangulation accept tracks the last one rejected.
+  absl::StatusOr<BundleSummary> second;
+  const int rounds = options.retriangulation_rounds;
+  std::vector<Point3D> adjusted;  // the last round's points, kept when the next gains too little
+  for (int round = 0; round < rounds; ++round) {
+    const double from = 0.6 + 0.4 * round / rounds, to = 0.6 + 0.4 * (round + 1) / rounds;
+    if (round > 0) adjusted = std::move(rec.points);
+    rec.points.clear();
+    SubProgress retry_progress(progress, from, from + 0.05 * (to - from));
+    absl::StatusOr<TriangulationSummary> retriangulated =
+        TriangulateTracks(options.retriangulation, *observations, rec, retry_progress);
+    if (!retriangulated.ok()) return retriangulated.status();
+    if (rec.points.empty()) {
+      return absl::FailedPreconditionError(
+          absl::StrCat(name, " step: no tie point could be triangulated from the adjusted poses (",
+                       retriangulated->ToJson().dump(), ")"));
+    }
+    if (round == 0) {
+      step.triangulation = *retriangulated;
+    } else {
+      // Decided before solving again: fewer new observations than the gain asks for, and the
+      // last round's adjusted points stay.
+      int64_t triangulated_observations = 0;
+      for (const Point3D& p : rec.points) triangulated_observations += std::ssize(p.track);
+      if (static_cast<double>(triangulated_observations) <
+          (1.0 + options.retriangulation_min_gain) *
+              static_cast<double>(step.round_observations.back())) {
+        rec.points = std::move(adjusted);
+        break;
+      }
+    }
+    SubProgress round_progress(progress, from + 0.05 * (to - from), to);
+    second = RunBundleAdjustment(options.bundle, rec, round_progress);
+    if (!second.ok()) return second.status();
+    step.round_observations.push_back(static_cast<int64_t>(second->after.observations));
   }
-  step.triangulation = *retriangulated;
-
-  SubProgress second_progress(progress, 0.65, 1.0);
-  BundleOptions second_options = options.bundle;
-  absl::StatusOr<BundleSummary> second = RunBundleAdjustment(second_options, rec, second_progress);
-  if (!second.ok()) return second.status();
   step.bundle = *second;
   step.bundle.before = first->before;  // the step's "before" is the GNSS start
   // The adjustment ends with a solve, not a filter: what the last solve left outlying (or
@@ -455,6 +476,12 @@ absl::Status SfmOptions::Check() const {
   if (!(min_registered_fraction >= 0 && min_registered_fraction <= 1)) {
     return absl::InvalidArgumentError("min_registered_fraction: must be within 0..1");
   }
+  if (retriangulation_rounds < 1) {
+    return absl::InvalidArgumentError("retriangulation_rounds: must be at least 1");
+  }
+  if (!(retriangulation_min_gain >= 0)) {
+    return absl::InvalidArgumentError("retriangulation_min_gain: must be >= 0");
+  }
   if (min_alignment_links < 3) {
     return absl::InvalidArgumentError("min_alignment_links: must be at least 3");
   }
@@ -484,6 +511,7 @@ nlohmann::json SfmStepSummary::ToJson() const {
           {"tracks", tracks.ToJson()},
           {"initial_triangulation", initial_triangulation.ToJson()},
           {"triangulation", triangulation.ToJson()},
+          {"round_observations", round_observations},
           {"bundle", bundle.ToJson()}};
 }
 

@@ -55,6 +55,14 @@ struct SfmOptions {
                                                 .min_angle_deg = 1.0};
   // Re-triangulation of every track after the step's first adjustment.
   TriangulationOptions retriangulation = {.max_reprojection_error_px = 4.0, .min_angle_deg = 1.0};
+  // Re-triangulation and adjustment are repeated (up to this many rounds in all) while a round
+  // adds at least retriangulation_min_gain (a share) to the observations the adjustment holds:
+  // from poses degrees off, the first solve sees a few thousand observations and can end where
+  // the re-triangulation accepts only part of the tracks. Herz-Jesus-P8 (bench_sfm.sh): rounds
+  // of 16.5 k, 26.4 k, 27.1 k observations; centre / rotation RMSE 12.4 mm / 0.32° after round 1,
+  // 3.74 mm / 0.195° after round 3 (COLMAP 3.71 mm / 0.127°); fountain-P11 3.85 → 3.56 mm.
+  int retriangulation_rounds = 3;           // ≥ 1
+  double retriangulation_min_gain = 0.02;   // ≥ 0
   BundleOptions bundle;  // rig_constraint switched on by default below
 
   // Step 3. On tiny seed 7 it links 2–6 of the 87 terrestrial images with 130–230 links in
@@ -110,6 +118,8 @@ struct SfmStepSummary {
   TrackSummary tracks;
   TriangulationSummary initial_triangulation;  // from the poses the step starts from
   TriangulationSummary triangulation;          // of every track again, after the first solve
+  // Observations each adjustment round ended with (round 1 = after the first re-triangulation).
+  std::vector<int64_t> round_observations;
   BundleSummary bundle;
   nlohmann::json ToJson() const;
 };
