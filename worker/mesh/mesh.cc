@@ -173,10 +173,22 @@ TilePoints GatherTile(const std::vector<Eigen::Vector3f>& positions,
   return out;
 }
 
+// A mesh file written tile by tile (dense::MeshPlyStreamWriter), with the area of what it got.
+struct MeshOutput {
+  explicit MeshOutput(const std::filesystem::path& path) : writer(path) {}
+  absl::Status Append(const dense::TriangleMesh& part) {
+    area_m2 += Area(part);
+    return writer.Append(part);
+  }
+  dense::MeshPlyStreamWriter writer;
+  double area_m2 = 0;
+  double seconds = 0;
+};
+
 // One tile's levels of detail, each from the one before (cheaper, and the levels nest).
 absl::Status SimplifyTile(const dense::TriangleMesh& tile_mesh, const TileBox& tile,
-                          const MeshOptions& options, std::vector<dense::TriangleMesh>& lods,
-                          std::vector<double>& lod_seconds) {
+                          const MeshOptions& options,
+                          std::vector<std::unique_ptr<MeshOutput>>& lods) {
   const std::vector<SeamPlane> seams = SeamPlanesOf(tile);
   const dense::TriangleMesh* source = &tile_mesh;
   dense::TriangleMesh previous;
@@ -186,8 +198,8 @@ absl::Status SimplifyTile(const dense::TriangleMesh& tile_mesh, const TileBox& t
         1, std::llround(options.lod_face_fractions[i] * static_cast<double>(tile_mesh.faces.size())));
     auto simplified = SimplifyMesh(*source, target, seams);
     if (!simplified.ok()) return simplified.status();
-    AppendMesh(*simplified, lods[i]);
-    lod_seconds[i] += SecondsSince(start);
+    if (absl::Status s = lods[i]->Append(*simplified); !s.ok()) return s;
+    lods[i]->seconds += SecondsSince(start);
     previous = std::move(*simplified);
     source = &previous;
   }
@@ -290,10 +302,18 @@ absl::StatusOr<MeshSummary> RunMeshUnguarded(const MeshOptions& options, const M
   }
   summary.seconds_spacing = SecondsSince(step);
 
-  // --- Per tile: Poisson, trim, cut, levels of detail ---
-  dense::TriangleMesh mesh;
-  std::vector<dense::TriangleMesh> lods(options.lod_face_fractions.size());
-  std::vector<double> lod_seconds(options.lod_face_fractions.size(), 0.0);
+  // --- Per tile: Poisson, trim, cut, levels of detail; each tile's pieces go to the files ---
+  std::filesystem::create_directories(inputs.output_dir, ec);
+  if (ec) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("mesh: cannot create ", inputs.output_dir.string(), ": ", ec.message()));
+  }
+  MeshOutput mesh(inputs.output_dir / "mesh.ply");
+  std::vector<std::unique_ptr<MeshOutput>> lods;
+  for (size_t i = 0; i < options.lod_face_fractions.size(); ++i) {
+    lods.push_back(std::make_unique<MeshOutput>(inputs.output_dir /
+                                                absl::StrCat("mesh_lod", i + 1, ".ply")));
+  }
   for (size_t t = 0; t < tiles.size(); ++t) {
     const Clock::time_point tile_start = Clock::now();
     const TileBox& box = tiles[t];
@@ -381,59 +401,53 @@ absl::StatusOr<MeshSummary> RunMeshUnguarded(const MeshOptions& options, const M
     if (!tile_mesh.faces.empty()) {
       step = Clock::now();
       tile_progress(0.75, "simplifying to the levels of detail");
-      if (absl::Status s = SimplifyTile(tile_mesh, box, options, lods, lod_seconds); !s.ok()) {
-        return s;
-      }
+      if (absl::Status s = SimplifyTile(tile_mesh, box, options, lods); !s.ok()) return s;
       summary.seconds_simplify += SecondsSince(step);
-      AppendMesh(tile_mesh, mesh);
+      step = Clock::now();
+      // Tiles share no vertices, so the pieces of the whole are the tiles' pieces.
+      int pieces = 0;
+      FaceComponents(tile_mesh, &pieces);
+      summary.components += pieces;
+      if (absl::Status s = mesh.Append(tile_mesh); !s.ok()) return s;
+      summary.seconds_write += SecondsSince(step);
     }
     tile_summary.seconds = SecondsSince(tile_start);
     summary.tiles.push_back(tile_summary);
   }
-  if (mesh.faces.empty()) {
+  if (mesh.writer.faces() == 0) {
     return absl::FailedPreconditionError(absl::StrCat(
         "mesh: trimming removed all ", summary.poisson_faces,
         " Poisson faces; the cloud has no surface dense enough (median spacing ",
         summary.median_spacing_m, " m); raise trim_distance_factor or lower min_component_faces"));
   }
-  FaceComponents(mesh, &summary.components);
-  summary.faces = static_cast<int64_t>(mesh.faces.size());
-  summary.vertices = static_cast<int64_t>(mesh.vertices.size());
-  summary.area_m2 = Area(mesh);
+  summary.faces = mesh.writer.faces();
+  summary.vertices = mesh.writer.vertices();
+  summary.area_m2 = mesh.area_m2;
 
-  // --- Write ---
+  // --- Write: the headers, and the pieces joined under them ---
   step = Clock::now();
   progress.Report(0.95, "writing mesh.ply and its levels of detail");
-  std::filesystem::create_directories(inputs.output_dir, ec);
-  if (ec) {
-    return absl::FailedPreconditionError(
-        absl::StrCat("mesh: cannot create ", inputs.output_dir.string(), ": ", ec.message()));
-  }
   const std::string tiles_note =
       tiled ? absl::StrCat(", ", tiles.size(), " tiles cut along their edges") : std::string();
-  mesh.comments = cloud->comments;
-  mesh.comments.push_back(absl::StrCat("citymesh mesh: screened Poisson depth ",
-                                       summary.poisson_depth, ", trimmed", tiles_note));
-  if (absl::Status s = dense::WriteMeshPly(inputs.output_dir / "mesh.ply", mesh); !s.ok()) {
-    return s;
-  }
+  std::vector<std::string> comments = cloud->comments;
+  comments.push_back(absl::StrCat("citymesh mesh: screened Poisson depth ", summary.poisson_depth,
+                                  ", trimmed", tiles_note));
+  if (absl::Status s = mesh.writer.Finish(comments); !s.ok()) return s;
   for (size_t i = 0; i < lods.size(); ++i) {
     MeshLodSummary lod;
     lod.file = absl::StrCat("mesh_lod", i + 1, ".ply");
     lod.face_fraction = options.lod_face_fractions[i];
-    lods[i].comments = cloud->comments;
-    lods[i].comments.push_back(absl::StrCat("citymesh mesh level of detail ", i + 1, ": ",
-                                            lod.face_fraction, " of faces", tiles_note));
-    if (absl::Status s = dense::WriteMeshPly(inputs.output_dir / lod.file, lods[i]); !s.ok()) {
-      return s;
-    }
-    lod.faces = static_cast<int64_t>(lods[i].faces.size());
-    lod.vertices = static_cast<int64_t>(lods[i].vertices.size());
-    lod.area_m2 = Area(lods[i]);
-    lod.seconds = lod_seconds[i];
+    comments = cloud->comments;
+    comments.push_back(absl::StrCat("citymesh mesh level of detail ", i + 1, ": ",
+                                    lod.face_fraction, " of faces", tiles_note));
+    if (absl::Status s = lods[i]->writer.Finish(comments); !s.ok()) return s;
+    lod.faces = lods[i]->writer.faces();
+    lod.vertices = lods[i]->writer.vertices();
+    lod.area_m2 = lods[i]->area_m2;
+    lod.seconds = lods[i]->seconds;
     summary.lods.push_back(lod);
   }
-  summary.seconds_write = SecondsSince(step);
+  summary.seconds_write += SecondsSince(step);
   summary.seconds_total = SecondsSince(start);
   progress.Report(
       1.0, absl::StrCat("mesh: ", summary.faces, " faces, ", summary.components, " components",

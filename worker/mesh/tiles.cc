@@ -183,13 +183,4 @@ int64_t ClipMeshToTile(dense::TriangleMesh& mesh, const TileBox& tile) {
   return dropped;
 }
 
-void AppendMesh(const dense::TriangleMesh& part, dense::TriangleMesh& whole) {
-  const auto offset = static_cast<uint32_t>(whole.vertices.size());
-  whole.vertices.insert(whole.vertices.end(), part.vertices.begin(), part.vertices.end());
-  whole.faces.reserve(whole.faces.size() + part.faces.size());
-  for (const auto& f : part.faces) {
-    whole.faces.push_back({f[0] + offset, f[1] + offset, f[2] + offset});
-  }
-}
-
 }  // namespace citymesh::mesh

@@ -67,7 +67,4 @@ std::vector<SeamPlane> SeamPlanesOf(const TileBox& tile);
 // Returns the number of input faces removed entirely; unused vertices are removed.
 int64_t ClipMeshToTile(dense::TriangleMesh& mesh, const TileBox& tile);
 
-// Appends `part` to `whole` (vertex indices shifted).
-void AppendMesh(const dense::TriangleMesh& part, dense::TriangleMesh& whole);
-
 }  // namespace citymesh::mesh

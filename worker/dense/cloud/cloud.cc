@@ -1,7 +1,12 @@
 #include "worker/dense/cloud/cloud.h"
 
 #include <algorithm>
+#include <bit>
+#include <climits>
 #include <cmath>
+#include <cstdint>
+#include <fstream>
+#include <utility>
 
 #include "absl/strings/str_cat.h"
 #include "worker/dense/cloud/ply.h"
@@ -106,6 +111,105 @@ absl::Status WriteMeshPly(const std::filesystem::path& path, const TriangleMesh&
     }
   }
   return WritePly(path, columns, mesh.faces, mesh.comments);
+}
+
+MeshPlyStreamWriter::MeshPlyStreamWriter(std::filesystem::path path)
+    : path_(std::move(path)),
+      vertex_file_(path_.string() + ".vertices.tmp"),
+      face_file_(path_.string() + ".faces.tmp") {
+  std::error_code ec;
+  if (!path_.parent_path().empty()) std::filesystem::create_directories(path_.parent_path(), ec);
+  // Truncated now, appended to by each piece.
+  failed_ = !std::ofstream(vertex_file_, std::ios::binary | std::ios::trunc) ||
+            !std::ofstream(face_file_, std::ios::binary | std::ios::trunc);
+}
+
+MeshPlyStreamWriter::~MeshPlyStreamWriter() { RemoveTemporaries(); }
+
+void MeshPlyStreamWriter::RemoveTemporaries() {
+  std::error_code ec;
+  std::filesystem::remove(vertex_file_, ec);
+  std::filesystem::remove(face_file_, ec);
+}
+
+absl::Status MeshPlyStreamWriter::Append(const TriangleMesh& part) {
+  if (finished_) return absl::FailedPreconditionError("mesh PLY writer already finished");
+  for (const auto& face : part.faces) {
+    for (uint32_t v : face) {
+      if (v >= part.vertices.size()) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("mesh face refers to vertex ", v, " of ", part.vertices.size()));
+      }
+    }
+  }
+  if (vertices_ + static_cast<int64_t>(part.vertices.size()) > int64_t{UINT32_MAX}) {
+    return absl::InvalidArgumentError("mesh has more vertices than a PLY uint index holds");
+  }
+  // The same encoding as WritePly's (little-endian float32 x y z; uchar 3 + uint32 indices).
+  std::string vertex_bytes, face_bytes;
+  vertex_bytes.reserve(part.vertices.size() * 12);
+  for (const auto& v : part.vertices) {
+    for (int k = 0; k < 3; ++k) {
+      const float value = static_cast<float>(v[k]);
+      vertex_bytes.append(reinterpret_cast<const char*>(&value), sizeof value);
+    }
+  }
+  face_bytes.reserve(part.faces.size() * 13);
+  const auto offset = static_cast<uint32_t>(vertices_);
+  for (const auto& face : part.faces) {
+    face_bytes.push_back(3);
+    for (uint32_t v : face) {
+      const uint32_t index = v + offset;
+      face_bytes.append(reinterpret_cast<const char*>(&index), sizeof index);
+    }
+  }
+  std::ofstream vertex_out(vertex_file_, std::ios::binary | std::ios::app);
+  std::ofstream face_out(face_file_, std::ios::binary | std::ios::app);
+  vertex_out.write(vertex_bytes.data(), static_cast<std::streamsize>(vertex_bytes.size()));
+  face_out.write(face_bytes.data(), static_cast<std::streamsize>(face_bytes.size()));
+  if (failed_ || !vertex_out || !face_out) {
+    failed_ = true;
+    return absl::InternalError(absl::StrCat("cannot write the temporary files of ", path_.string()));
+  }
+  vertices_ += static_cast<int64_t>(part.vertices.size());
+  faces_ += static_cast<int64_t>(part.faces.size());
+  return absl::OkStatus();
+}
+
+absl::Status MeshPlyStreamWriter::Finish(const std::vector<std::string>& comments) {
+  if (finished_) return absl::FailedPreconditionError("mesh PLY writer already finished");
+  if (failed_) {
+    return absl::InternalError(absl::StrCat("cannot write the temporary files of ", path_.string()));
+  }
+  finished_ = true;
+  static_assert(std::endian::native == std::endian::little, "PLY bodies are written natively");
+  std::string header = "ply\nformat binary_little_endian 1.0\n";
+  for (const std::string& comment : comments) absl::StrAppend(&header, "comment ", comment, "\n");
+  absl::StrAppend(&header, "element vertex ", vertices_,
+                  "\nproperty float x\nproperty float y\nproperty float z\n");
+  if (faces_ > 0) {
+    absl::StrAppend(&header, "element face ", faces_,
+                    "\nproperty list uchar uint vertex_indices\n");
+  }
+  header += "end_header\n";
+  const std::filesystem::path temporary = path_.string() + ".tmp";
+  {
+    std::ofstream out(temporary, std::ios::binary | std::ios::trunc);
+    out.write(header.data(), static_cast<std::streamsize>(header.size()));
+    for (const std::filesystem::path& piece : {vertex_file_, face_file_}) {
+      std::ifstream in(piece, std::ios::binary);
+      if (in.peek() != std::ifstream::traits_type::eof()) out << in.rdbuf();
+    }
+    if (!out) return absl::InternalError(absl::StrCat("cannot write ", temporary.string()));
+  }
+  RemoveTemporaries();
+  std::error_code ec;
+  std::filesystem::rename(temporary, path_, ec);
+  if (ec) {
+    return absl::InternalError(absl::StrCat("cannot rename ", temporary.string(), " to ",
+                                            path_.string(), ": ", ec.message()));
+  }
+  return absl::OkStatus();
 }
 
 absl::StatusOr<TriangleMesh> ReadMeshPly(const std::filesystem::path& path) {

@@ -52,4 +52,30 @@ absl::Status WriteMeshPly(const std::filesystem::path& path, const TriangleMesh&
                           bool double_precision = false);
 absl::StatusOr<TriangleMesh> ReadMeshPly(const std::filesystem::path& path);
 
+// Writes the float mesh PLY of WriteMeshPly piece by piece, so the whole mesh is never in memory
+// (the mesh stage's tiles): vertices and faces go to two temporary files beside `path`, which
+// Finish() joins under the header. A writer destroyed unfinished removes its temporaries and
+// leaves `path` untouched.
+class MeshPlyStreamWriter {
+ public:
+  explicit MeshPlyStreamWriter(std::filesystem::path path);
+  ~MeshPlyStreamWriter();
+  MeshPlyStreamWriter(const MeshPlyStreamWriter&) = delete;
+  MeshPlyStreamWriter& operator=(const MeshPlyStreamWriter&) = delete;
+
+  // Appends `part` (its face indices refer to its own vertices). InvalidArgument for a face
+  // beyond its vertices; Internal when a temporary file cannot be written.
+  absl::Status Append(const TriangleMesh& part);
+  // Writes `path` (atomically, by rename) with these comments.
+  absl::Status Finish(const std::vector<std::string>& comments);
+  int64_t vertices() const { return vertices_; }
+  int64_t faces() const { return faces_; }
+
+ private:
+  void RemoveTemporaries();
+  std::filesystem::path path_, vertex_file_, face_file_;
+  int64_t vertices_ = 0, faces_ = 0;
+  bool failed_ = false, finished_ = false;
+};
+
 }  // namespace citymesh::dense

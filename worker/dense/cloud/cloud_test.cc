@@ -2,12 +2,18 @@
 
 #include <gtest/gtest.h>
 
+#include <unistd.h>
+
+#include <algorithm>
 #include <fstream>
+#include <iterator>
 
 #include "worker/dense/cloud/ply.h"
 
 namespace citymesh::dense {
 namespace {
+
+namespace fs = std::filesystem;
 
 std::filesystem::path TempDir() {
   std::filesystem::path dir = std::filesystem::temp_directory_path() /
@@ -69,6 +75,55 @@ TEST(Cloud, MeshRoundTripInDoublePrecision) {
   ASSERT_TRUE(read.ok()) << read.status();
   EXPECT_EQ(read->vertices, mesh.vertices);
   EXPECT_EQ(read->faces, mesh.faces);
+}
+
+std::string FileBytes(const fs::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
+
+TEST(MeshPlyStreamWriter, PiecesGiveTheFileWriteMeshPlyWritesForTheWhole) {
+  const fs::path dir = fs::path(::testing::TempDir()) / ("citymesh_stream_" + std::to_string(::getpid()));
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  TriangleMesh a, b, whole;
+  a.vertices = {{0, 0, 0}, {1, 0, 0}, {0, 1, 0.25}};
+  a.faces = {{0, 1, 2}};
+  b.vertices = {{2, 0, 0}, {3, 0, 0}, {2, 1, 0}, {3, 1, 1.5}};
+  b.faces = {{0, 1, 2}, {1, 3, 2}};
+  whole.vertices = a.vertices;
+  whole.vertices.insert(whole.vertices.end(), b.vertices.begin(), b.vertices.end());
+  whole.faces = {{0, 1, 2}, {3, 4, 5}, {4, 6, 5}};
+  whole.comments = {"two pieces"};
+  ASSERT_TRUE(WriteMeshPly(dir / "whole.ply", whole).ok());
+  {
+    MeshPlyStreamWriter writer(dir / "stream.ply");
+    ASSERT_TRUE(writer.Append(a).ok());
+    ASSERT_TRUE(writer.Append(TriangleMesh{}).ok());
+    ASSERT_TRUE(writer.Append(b).ok());
+    EXPECT_EQ(writer.vertices(), 7);
+    EXPECT_EQ(writer.faces(), 3);
+    ASSERT_TRUE(writer.Finish({"two pieces"}).ok());
+    EXPECT_FALSE(writer.Append(a).ok());
+  }
+  EXPECT_EQ(FileBytes(dir / "stream.ply"), FileBytes(dir / "whole.ply"));
+  auto read = ReadMeshPly(dir / "stream.ply");
+  ASSERT_TRUE(read.ok()) << read.status();
+  EXPECT_EQ(read->faces, whole.faces);
+
+  // A bad piece is refused; a writer dropped unfinished leaves nothing behind.
+  {
+    MeshPlyStreamWriter writer(dir / "dropped.ply");
+    TriangleMesh bad = a;
+    bad.faces = {{0, 1, 3}};
+    EXPECT_EQ(writer.Append(bad).code(), absl::StatusCode::kInvalidArgument);
+    ASSERT_TRUE(writer.Append(a).ok());
+  }
+  std::vector<std::string> left;
+  for (const auto& entry : fs::directory_iterator(dir)) left.push_back(entry.path().filename());
+  std::sort(left.begin(), left.end());
+  EXPECT_EQ(left, (std::vector<std::string>{"stream.ply", "whole.ply"}));
+  fs::remove_all(dir);
 }
 
 TEST(Cloud, BadFilesNameTheProblem) {
