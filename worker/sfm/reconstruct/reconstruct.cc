@@ -102,7 +102,7 @@ absl::StatusOr<SfmStepSummary> AdjustStep(const SfmOptions& options, const std::
   // fountain-P11, 36.8 k of the 51.8 k track elements reached the final adjustment).
   // Repeated while it gains (SfmOptions::retriangulation_rounds): each round's poses let the
   // next re-triangulation accept tracks the last one rejected.
-  absl::StatusOr<BundleSummary> second;
+  absl::StatusOr<BundleSummary> last;  // the last round's solve
   const int rounds = options.retriangulation_rounds;
   std::vector<Point3D> adjusted;  // the last round's points, kept when the next gains too little
   for (int round = 0; round < rounds; ++round) {
@@ -133,11 +133,11 @@ absl::StatusOr<SfmStepSummary> AdjustStep(const SfmOptions& options, const std::
       }
     }
     SubProgress round_progress(progress, from + 0.05 * (to - from), to);
-    second = RunBundleAdjustment(options.bundle, rec, round_progress);
-    if (!second.ok()) return second.status();
-    step.round_observations.push_back(static_cast<int64_t>(second->after.observations));
+    last = RunBundleAdjustment(options.bundle, rec, round_progress);
+    if (!last.ok()) return last.status();
+    step.round_observations.push_back(static_cast<int64_t>(last->after.observations));
   }
-  step.bundle = *second;
+  step.bundle = *last;
   step.bundle.before = first->before;  // the step's "before" is the GNSS start
   // The adjustment ends with a solve, not a filter: what the last solve left outlying (or
   // behind a camera) goes now, so the model and its statistics hold only consistent points.
