@@ -121,7 +121,10 @@ std::vector<TileBox> PlanTiles(const std::vector<Eigen::Vector3f>& positions,
     hi = hi.cwiseMax(p.head<2>().cast<double>());
   }
   if (options.tile_size_m > 0) {
-    const double size = options.tile_size_m;
+    // At most kMaxCells per side: a stray point kilometres off must not ask for millions of
+    // cells (or overflow the index); the tiles grow instead.
+    constexpr double kMaxCells = 4096;
+    const double size = std::max(options.tile_size_m, (hi - lo).maxCoeff() / kMaxCells);
     const int nx = std::max(1, static_cast<int>(std::ceil((hi.x() - lo.x()) / size)));
     const int ny = std::max(1, static_cast<int>(std::ceil((hi.y() - lo.y()) / size)));
     std::vector<int64_t> count(static_cast<size_t>(nx) * ny, 0);

@@ -44,7 +44,8 @@ struct SeamPlane {
 };
 
 struct TilePlanOptions {
-  // > 0: a regular grid of squares of this side (metres), from the cloud's lower corner.
+  // > 0: a regular grid of squares of this side (metres), from the cloud's lower corner (at
+  // most 4096 per side: beyond that the squares grow).
   // 0: adaptive, a quadtree cell is split in four while it holds more than max_points points.
   double tile_size_m = 0;
   int64_t max_points = 2'000'000;

@@ -75,6 +75,12 @@ TEST(PlanTiles, RegularGridDropsEmptyCells) {
   EXPECT_DOUBLE_EQ(tiles[0].hi.x(), 4.5);
   EXPECT_DOUBLE_EQ(tiles[1].lo.x(), 8.5);
   EXPECT_TRUE(std::isinf(tiles[1].hi.y()));
+
+  // A stray point far off does not ask for a grid beyond 4096 cells a side.
+  points.push_back({1e9f, 1e9f, 0.f});
+  const std::vector<TileBox> capped = PlanTiles(points, {.tile_size_m = 4.0});
+  ASSERT_EQ(capped.size(), 2u);
+  for (const auto& p : points) EXPECT_EQ(TilesHolding(capped, p), 1);
 }
 
 // A bumpy 6 m × 6 m surface z = f(x, y) as a 0.1 m grid of triangles.
