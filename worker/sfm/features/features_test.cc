@@ -17,6 +17,26 @@ namespace fs = std::filesystem;
 
 using testing::Texture;
 
+// An 8-bit image of brightness `background` (0..1) with dark Gaussian blobs (depth 0.8) of σ
+// `sigma_px` at `centres` (corner-origin pixel coordinates, as keypoints are).
+cv::Mat BlobImage(int width, int height, double background, const std::vector<cv::Point2d>& centres,
+                  double sigma_px) {
+  cv::Mat image(height, width, CV_32F, cv::Scalar(background));
+  for (int row = 0; row < height; ++row) {
+    float* p = image.ptr<float>(row);
+    for (int col = 0; col < width; ++col) {
+      for (const cv::Point2d& c : centres) {
+        const double dx = col + 0.5 - c.x, dy = row + 0.5 - c.y;
+        if (std::abs(dx) > 6 * sigma_px || std::abs(dy) > 6 * sigma_px) continue;
+        p[col] -= 0.8 * std::exp(-(dx * dx + dy * dy) / (2 * sigma_px * sigma_px));
+      }
+    }
+  }
+  cv::Mat image8;
+  image.convertTo(image8, CV_8U, 255);
+  return image8;
+}
+
 TEST(FeaturesOptions, CheckNamesTheField) {
   FeaturesOptions options;
   EXPECT_TRUE(options.Check().ok());
@@ -85,19 +105,7 @@ TEST(ExtractFeatures, DownscaledKeypointsAreAtFullResolution) {
     for (int c = 0; c < 5; ++c)
       centres.push_back({200.0 + c * 400 + 0.37 * r, 200.0 + r * 360 + 0.21 * c});
   }
-  cv::Mat image(height, width, CV_32F, cv::Scalar(1.0));
-  for (int row = 0; row < height; ++row) {
-    float* p = image.ptr<float>(row);
-    for (int col = 0; col < width; ++col) {
-      for (const cv::Point2d& c : centres) {
-        const double dx = col + 0.5 - c.x, dy = row + 0.5 - c.y;
-        if (std::abs(dx) > 6 * blob_sigma_px || std::abs(dy) > 6 * blob_sigma_px) continue;
-        p[col] -= 0.8 * std::exp(-(dx * dx + dy * dy) / (2 * blob_sigma_px * blob_sigma_px));
-      }
-    }
-  }
-  cv::Mat image8;
-  image.convertTo(image8, CV_8U, 255);
+  const cv::Mat image8 = BlobImage(width, height, 1.0, centres, blob_sigma_px);
   FeaturesOptions options;
   options.max_image_size_px = 500;  // factor 4
   absl::StatusOr<ImageFeatures> features = ExtractFeatures(options, image8, cv::Mat());
@@ -127,19 +135,7 @@ TEST(ExtractFeatures, KeypointsAreUnbiased) {
     for (int c = 0; c < 5; ++c)
       centres.push_back({60.0 + c * 120 + 0.13 * r + 0.07 * c, 60.0 + r * 110 + 0.29 * c});
   }
-  cv::Mat image(height, width, CV_32F, cv::Scalar(0.9));
-  for (int row = 0; row < height; ++row) {
-    float* p = image.ptr<float>(row);
-    for (int col = 0; col < width; ++col) {
-      for (const cv::Point2d& c : centres) {
-        const double dx = col + 0.5 - c.x, dy = row + 0.5 - c.y;
-        if (std::abs(dx) > 6 * blob_sigma_px || std::abs(dy) > 6 * blob_sigma_px) continue;
-        p[col] -= 0.8 * std::exp(-(dx * dx + dy * dy) / (2 * blob_sigma_px * blob_sigma_px));
-      }
-    }
-  }
-  cv::Mat image8;
-  image.convertTo(image8, CV_8U, 255);
+  const cv::Mat image8 = BlobImage(width, height, 0.9, centres, blob_sigma_px);
   absl::StatusOr<ImageFeatures> features = ExtractFeatures(FeaturesOptions{}, image8, cv::Mat());
   ASSERT_TRUE(features.ok());
   double sum_dx = 0, sum_dy = 0;
