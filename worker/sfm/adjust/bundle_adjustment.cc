@@ -705,6 +705,15 @@ absl::Status BundleOptions::Check() const {
                          {rig_extrinsic_sigma_deg, "rig_extrinsic_sigma_deg"}}) {
     if (absl::Status s = positive(v, name); !s.ok()) return s;
   }
+  for (auto [v, name] : {std::pair{focal_sigma_px, "focal_sigma_px"},
+                         {principal_point_sigma_px, "principal_point_sigma_px"},
+                         {radial_sigma, "radial_sigma"},
+                         {tangential_sigma, "tangential_sigma"}}) {
+    if (!(std::isfinite(v) && v >= 0)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(name, ": must be finite and not negative (0 = no prior on the group)"));
+    }
+  }
   if (!(filter_max_error_px >= 0)) {
     return absl::InvalidArgumentError("filter_max_error_px: must not be negative (0 disables)");
   }

@@ -60,7 +60,7 @@ struct BundleOptions {
   bool refine_intrinsics = true;  // false holds every sensor's calibration fixed
   bool refine_focal = true, refine_principal_point = true;
   bool refine_radial = true, refine_tangential = true;
-  // Calibration prior σ per group; ≤ 0 means no prior on that group. The defaults are loose
+  // Calibration prior σ per group; 0 means no prior on that group. The defaults are loose
   // (a factory calibration): the block geometry decides, the prior only keeps weakly observed
   // parameters (e.g. k3 of a nadir-only block) from running away.
   double focal_sigma_px = 100.0;

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 
 #include "worker/sfm/adjust/georeference.h"
@@ -338,6 +339,15 @@ TEST(BundleAdjustmentTest, OptionsAreChecked) {
   options = BundleOptions();
   options.passes = 0;
   EXPECT_FALSE(options.Check().ok());
+  // Calibration prior σ: 0 turns a group's prior off; negative or NaN is an error naming it.
+  options = BundleOptions();
+  options.focal_sigma_px = 0;
+  EXPECT_TRUE(options.Check().ok());
+  options.radial_sigma = -0.01;
+  EXPECT_NE(options.Check().message().find("radial_sigma"), std::string::npos);
+  options = BundleOptions();
+  options.principal_point_sigma_px = std::nan("");
+  EXPECT_NE(options.Check().message().find("principal_point_sigma_px"), std::string::npos);
   Reconstruction empty;
   RecordingProgress progress;
   EXPECT_EQ(RunBundleAdjustment(BundleOptions(), empty, progress).status().code(),

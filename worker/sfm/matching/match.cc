@@ -45,7 +45,8 @@ nlohmann::json MatchSummary::ToJson() const {
                    {"rotation_pairs", k.rotation_pairs},
                    {"prior_rejected_pairs", k.prior_rejected_pairs},
                    {"inliers_median", k.inliers_median},
-                   {"inliers", k.inliers}};
+                   {"inliers", k.inliers},
+                   {"dropped_by_reason", k.dropped_by_reason}};
   }
   return {{"images", images},
           {"per_kind", kinds},
@@ -109,6 +110,7 @@ absl::StatusOr<MatchSummary> RunMatch(const MatchOptions& options, const MatchIn
   std::vector<PairMatches> results(to_match.size());
   std::vector<PairModel> models(to_match.size(), PairModel::kNone);
   std::vector<char> prior_rejected(to_match.size(), 0);
+  std::vector<std::string> dropped(to_match.size());
   std::atomic<int> done{0};
   const int total = static_cast<int>(to_match.size());
   const int concurrency = options.max_parallel_pairs > 0 ? options.max_parallel_pairs
@@ -141,6 +143,7 @@ absl::StatusOr<MatchSummary> RunMatch(const MatchOptions& options, const MatchIn
       results[k].image_b = c.image_b;
       results[k].kind = c.kind;
       models[k] = report.model;
+      if (results[k].matches.empty()) dropped[k] = report.dropped;
       const int finished = ++done;
       if (finished % 16 == 0 || finished == total) {
         progress.Report(0.05 + 0.9 * finished / std::max(total, 1),
@@ -165,7 +168,10 @@ absl::StatusOr<MatchSummary> RunMatch(const MatchOptions& options, const MatchIn
     KindSummary& ks = summary.per_kind[std::string(PairKindName(r.kind))];
     ++ks.matched_pairs;
     ks.prior_rejected_pairs += prior_rejected[k];
-    if (r.matches.empty()) continue;
+    if (r.matches.empty()) {
+      ++ks.dropped_by_reason[dropped[k].empty() ? "no matches" : dropped[k]];
+      continue;
+    }
     ++ks.verified_pairs;
     ks.rotation_pairs += models[k] == PairModel::kRotation;
     ks.inliers += r.matches.size();

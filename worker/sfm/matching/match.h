@@ -59,6 +59,9 @@ struct KindSummary {
   int prior_rejected_pairs = 0;  // dropped: every model disagreed with the initial EO
   int inliers_median = 0;        // over verified pairs
   int64_t inliers = 0;
+  // Pairs tried and left without matches, by the verification's reason (PairMatchReport::dropped,
+  // e.g. "too few putative matches"), so a block whose pairs fail shows at which step.
+  std::map<std::string, int> dropped_by_reason;
 };
 
 struct MatchSummary {

@@ -430,7 +430,8 @@ TEST(RunMatch, WritesVerifiedPairsAndSummary) {
   const fs::path dir = fs::temp_directory_path() / ("citymesh_match_" + std::to_string(getpid()));
   const std::vector<Pose> poses = {LookAt({0, 0, 1.6}, {7, 9, 1.5}),
                                    LookAt({1.5, -0.4, 1.8}, {7.5, 9, 1.2}),
-                                   LookAt({0, 0, 1.6}, {-7, -9, 1.5})};  // looks away: no pair
+                                   LookAt({0, 0, 1.6}, {-7, -9, 1.5}),  // looks away: no pair
+                                   LookAt({0.8, -0.2, 1.7}, {7.2, 9, 1.4})};  // textureless
   api::Block block;
   block.name = "t";
   block.crs = "LOCAL";
@@ -447,10 +448,11 @@ TEST(RunMatch, WritesVerifiedPairsAndSummary) {
     image.center = poses[i].center;
     image.world_from_cam = poses[i].world_from_cam;
     block.images.push_back(image);
-    const Rendered r = RenderView(poses[i]);
+    ImageFeatures features = RenderView(poses[i]).features;
+    if (i == 3) features.keypoints.clear(), features.descriptors.clear();  // a blank image
     const fs::path path = dir / "features" / FeaturesArtifactName(image.file);
     fs::create_directories(path.parent_path());
-    ASSERT_TRUE(WriteFeatures(path, r.features).ok());
+    ASSERT_TRUE(WriteFeatures(path, features).ok());
   }
   MatchOptions options;
   options.pairs.ground_height_m = 0.0;
@@ -461,8 +463,16 @@ TEST(RunMatch, WritesVerifiedPairsAndSummary) {
   const KindSummary& t = summary->per_kind.at("terrestrial");
   EXPECT_EQ(t.verified_pairs, 1);
   EXPECT_GT(t.inliers_median, 200);
-  EXPECT_EQ(summary->images_without_pair, 1);
-  EXPECT_EQ(summary->images_without_pair_files, std::vector<std::string>{"images/2.png"});
+  // The blank image overlaps both others: its two pairs are tried and dropped, with the reason.
+  EXPECT_EQ(t.matched_pairs, 3);
+  EXPECT_EQ(t.dropped_by_reason,
+            (std::map<std::string, int>{{"too few putative matches", 2}}));
+  EXPECT_EQ(summary->ToJson()["per_kind"]["terrestrial"]["dropped_by_reason"]
+                             ["too few putative matches"],
+            2);
+  EXPECT_EQ(summary->images_without_pair, 2);
+  EXPECT_EQ(summary->images_without_pair_files,
+            (std::vector<std::string>{"images/2.png", "images/3.png"}));
   absl::StatusOr<std::vector<PairMatches>> read = ReadMatches(dir / "matches.bin");
   ASSERT_TRUE(read.ok()) << read.status();
   ASSERT_EQ(read->size(), 1u);
