@@ -60,10 +60,17 @@ struct BundleOptions {
   bool refine_intrinsics = true;  // false holds every sensor's calibration fixed
   bool refine_focal = true, refine_principal_point = true;
   bool refine_radial = true, refine_tangential = true;
-  // Calibration prior σ per group; 0 means no prior on that group. The defaults are loose
-  // (a factory calibration): the block geometry decides, the prior only keeps weakly observed
-  // parameters (e.g. k3 of a nadir-only block) from running away.
-  double focal_sigma_px = 100.0;
+  // Calibration prior σ per group; 0 means no prior on that group. A block's sensors carry a
+  // calibrated interior orientation (DESIGN §1), whose focal length is known to a fraction of a
+  // pixel: with a loose focal prior (100 px) street-level geometry let it run away — on tiny7
+  // the backpack's forward camera (f = 290 px, looking along the alley) ended at 35 px and
+  // fx − fy drifted 270 px; with 0.5 px every sensor stayed within 2 px, the aerial / MMS
+  // centre RMSE fell from 22–26 / 44–46 mm to 18 / 36 mm (MMS rotation 0.096° → 0.111°), cross
+  // links 298–338 → 596, and two runs were identical (before, they differed). The
+  // distortion priors stay loose: holding k1..p2 to 0.002 / 0.0002 too removed nearly every
+  // aerial–terrestrial link on tiny7 (7 links; not understood yet). A 1 % "factory" calibration
+  // needs focal_sigma_px of a few percent of the focal length.
+  double focal_sigma_px = 0.5;
   double principal_point_sigma_px = 50.0;
   double radial_sigma = 0.05;       // k1 k2 k3
   double tangential_sigma = 0.005;  // p1 p2

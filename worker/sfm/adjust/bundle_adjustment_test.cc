@@ -40,11 +40,13 @@ double MaxFocalError(const Reconstruction& rec, const api::Block& truth) {
   return worst;
 }
 
-// The σ of the simulated measurements: weights as a survey would set them.
+// The σ of the simulated measurements: weights as a survey would set them. The synthetic
+// scenes' calibration is 1 % off (a factory calibration), so the focal prior is loose.
 BundleOptions SimulatedNoise() {
   BundleOptions options;
   options.observation_sigma_px = 0.3;
   options.gcp_sigma_px = 0.3;
+  options.focal_sigma_px = 100;
   return options;
 }
 
