@@ -416,6 +416,9 @@ TEST_F(TaskExecutorTest, ChattyStageLogIsCappedPerHeartbeat) {
   }
   AddInput("dataset/block.json", block.dump());
   options_.max_pending_log_lines = 3;
+  // One heartbeat, the last: with the fixture's 0.1 s interval a loaded machine split the
+  // stage's lines over two heartbeats (each capped on its own), and the count depended on timing.
+  task_.heartbeat_interval_s = 600;
   EXPECT_EQ(Run(), TaskOutcome::kFailed);
   EXPECT_FALSE(api_.fail_retryable);
   EXPECT_THAT(api_.fail_message, HasSubstr("images/0.png: missing from the dataset"));
