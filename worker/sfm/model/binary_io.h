@@ -29,6 +29,7 @@ class Reader {
   }
   bool ReadBytes(void* out, size_t n) {
     if (data_.size() - pos_ < n) return false;
+    if (n == 0) return true;  // `out` may be the null data() of an empty vector: no memcpy
     std::memcpy(out, data_.data() + pos_, n);
     pos_ += n;
     return true;
