@@ -3,6 +3,11 @@ if(TARGET citymesh_evaluate AND TARGET citymesh_api)
   add_citymesh_executable(citymesh-sfm-score
     SOURCES sfm_score.cc DEPS citymesh_evaluate citymesh_api CLI11::CLI11)
 endif()
+if(TARGET citymesh_sfm_adjust)
+  # Error of the aerial ↔ terrestrial links an sfm run kept, against the true cameras.
+  add_citymesh_executable(citymesh-sfm-link-audit
+    SOURCES sfm_link_audit.cc DEPS citymesh_sfm_adjust citymesh_sfm_model citymesh_api CLI11::CLI11)
+endif()
 if(TARGET citymesh_evaluate_report)
   citymesh_require_opencv()
   add_citymesh_executable(citymesh-dense-score

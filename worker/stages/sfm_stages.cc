@@ -80,7 +80,11 @@ absl::StatusOr<nlohmann::json> RunSfmStage(const core::StageContext& context) {
                           .Read("cross_guided_recall_mode", &options.cross.guided_recall_mode)
                           .Read("cross_dense_neighbors", &options.aerial_surface.max_neighbors)
                           .Read("min_alignment_links", &options.min_alignment_links)
+                          .Read("cross_seed_tracked_keypoints",
+                                &options.cross.seed_tracked_keypoints)
                           .Read("rig_constraint", &options.bundle.rig_constraint)
+                          .Read("rig_extrinsic_sigma_m", &options.bundle.rig_extrinsic_sigma_m)
+                          .Read("rig_extrinsic_sigma_deg", &options.bundle.rig_extrinsic_sigma_deg)
                           .Read("use_pose_priors", &options.bundle.use_pose_priors)
                           .Read("use_control_points", &options.bundle.use_control_points)
                           .Read("refine_intrinsics", &options.bundle.refine_intrinsics)

@@ -94,10 +94,14 @@ struct BundleOptions {
   // first sensor) estimated for all stations, started from and held by a prior at the median
   // relative pose of the images' GNSS/IMU priors (the rig calibration the manifest carries):
   // without it, a camera seen by few tie points (the backpack's front camera) lets its extrinsic
-  // absorb the GNSS error and ends metres from its station.
+  // absorb the GNSS error and ends metres from its station. The σ are those of a system
+  // calibration (lever arms to mm, boresight to 0.01°; the simulator's rigs are exact to 0.1 mm /
+  // 0.002°). Looser, the extrinsics absorb what the tie points cannot tell apart: on tiny seed 7
+  // with 1 cm / 0.05° the MMS cameras' relative rotations ended 0.04–0.13° from the truth and the
+  // MMS rotation RMSE was 0.111° (centres 36 mm); with 2 mm / 0.01° 0.004–0.03° and 0.087° (30 mm).
   bool rig_constraint = false;
-  double rig_extrinsic_sigma_m = 0.01;
-  double rig_extrinsic_sigma_deg = 0.05;
+  double rig_extrinsic_sigma_m = 0.002;
+  double rig_extrinsic_sigma_deg = 0.01;
 
   // --- solver
   BundleLinearSolver linear_solver = BundleLinearSolver::kAuto;

@@ -312,13 +312,33 @@ class CrossMatcher {
 
   // NCC template matching of corners of the real (scaled) image in the synthetic view, around
   // the position `predict` gives; a match must be strong and unique in its window.
-  void GuidedMatches(const cv::Mat& real, const cv::Mat& real_mask, const SyntheticView& view,
-                     const cv::Mat& synth_mask, const cv::Mat& predict, int search,
-                     std::vector<cv::Point2f>& pts_real,
+  // The corners, then the terrestrial image's tracked keypoints (at their exact position in the
+  // scaled image, so the link snaps back to the keypoint) unless a corner lies within a pixel.
+  void GuidedMatches(int terrestrial, double scale, const cv::Mat& real, const cv::Mat& real_mask,
+                     const SyntheticView& view, const cv::Mat& synth_mask, const cv::Mat& predict,
+                     int search, std::vector<cv::Point2f>& pts_real,
                      std::vector<cv::Point2f>& pts_synth) const {
     const int r = options_.guided_radius_px;
     std::vector<cv::Point2f> corners;
     cv::goodFeaturesToTrack(real, corners, options_.guided_max_corners, 0.005, 3, real_mask);
+    if (options_.seed_tracked_keypoints &&
+        static_cast<size_t>(terrestrial) < in_.tracked_keypoints.size()) {
+      const size_t n_corners = corners.size();
+      for (uint32_t k : in_.tracked_keypoints[terrestrial]) {
+        if (k >= features_[terrestrial].size()) continue;
+        // Inverse of the link's PixelFromOpenCv(c) / scale below.
+        const Eigen::Vector2d px = features_[terrestrial].xy(k) * scale;
+        const cv::Point2f c(static_cast<float>(px.x() - 0.5), static_cast<float>(px.y() - 0.5));
+        if (c.x < 0 || c.y < 0 || c.x >= real.cols || c.y >= real.rows) continue;
+        if (!real_mask.at<uint8_t>(static_cast<int>(c.y), static_cast<int>(c.x))) continue;
+        bool near_corner = false;
+        for (size_t i = 0; i < n_corners && !near_corner; ++i) {
+          const cv::Point2f d = corners[i] - c;
+          near_corner = d.dot(d) < 1.0f;
+        }
+        if (!near_corner) corners.push_back(c);
+      }
+    }
     if (corners.empty()) return;
     std::vector<cv::Point2f> predicted;
     cv::perspectiveTransform(corners, predicted, predict);
@@ -493,7 +513,8 @@ class CrossMatcher {
         search = std::max(3, search / 2);
       }
     }
-    GuidedMatches(real, real_mask, view, synth_mask, predict, search, pts_real, pts_synth);
+    GuidedMatches(terrestrial, scale, real, real_mask, view, synth_mask, predict, search, pts_real,
+                  pts_synth);
     putative = static_cast<uint32_t>(pts_real.size());
     SmoothnessFilter(predict, pts_real, pts_synth);
     if (pts_real.size() < static_cast<size_t>(std::max(8, options_.min_pair_links))) return {};

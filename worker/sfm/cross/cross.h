@@ -72,6 +72,11 @@ struct CrossMatchOptions {
   // (half that when SIFT found one); a match needs guided_min_ncc and a margin of
   // guided_uniqueness over any other peak.
   int guided_max_corners = 800;
+  // The terrestrial keypoints that are already in the terrestrial block's tie points
+  // (CrossMatchInputs::tracked_keypoints) are guided-matched too, beside the corners: a link at
+  // such a keypoint joins the whole track, so one aerial observation ties every terrestrial image
+  // that sees the point, not only the one it was found in.
+  bool seed_tracked_keypoints = true;
   int guided_radius_px = 7;
   int guided_search_px = 16;
   double guided_min_ncc = 0.5;
@@ -139,6 +144,9 @@ struct CrossMatchInputs {
   // The terrestrial block's tie points (local frame, off by that block's error): the ground of
   // the DSM's streets.
   std::vector<Eigen::Vector3d> terrestrial_points;
+  // Per Block::images index, the keypoints in the terrestrial block's tie points (empty = none
+  // known): extra seeds of the guided matching (CrossMatchOptions::seed_tracked_keypoints).
+  std::vector<std::vector<uint32_t>> tracked_keypoints;
   // (terrestrial image, aerial image) pairs to try; empty = chosen by RunCrossMatch.
   std::vector<std::pair<int, int>> candidates;
 };

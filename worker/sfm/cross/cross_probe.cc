@@ -289,6 +289,7 @@ int main(int argc, char** argv) {
                                       .origin = origin,
                                       .aerial_points = points,
                                       .terrestrial_points = {},
+                                      .tracked_keypoints = {},
                                       .candidates = {}};
   for (const auto& s : truth->sensors) in.intrinsics.push_back(sfm::Intrinsics::FromSensor(s));
   std::vector<sfm::Pose> truth_poses;

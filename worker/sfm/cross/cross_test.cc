@@ -339,6 +339,7 @@ class CrossMatchScene : public ::testing::Test {
                             .origin = Eigen::Vector3d::Zero(),
                             .aerial_points = scene_.AerialPoints(1.0, 0.05),
                             .terrestrial_points = {},
+                            .tracked_keypoints = {},
                             .candidates = {}};
   }
 
@@ -398,6 +399,49 @@ TEST_F(CrossMatchScene, LinksAreTrueCorrespondencesDespitePoseError) {
   const nlohmann::json json = summary->ToJson();
   EXPECT_EQ(json["linked_images"], 3);
   EXPECT_EQ(json["images"].size(), 3u);
+}
+
+// Links at keypoints the terrestrial block has already tracked join those tracks. With the
+// tracked keypoints as seeds of the guided matching, more links must land exactly on them than
+// with the corners alone (the scene's images have only ~50 SIFT keypoints each, half of them
+// tracked: 20 → 27 when written), and they must still be true correspondences.
+TEST_F(CrossMatchScene, TrackedKeypointsSeedLinksThatJoinTheTracks) {
+  CrossMatchInputs in = Inputs();
+  in.tracked_keypoints.resize(block_.images.size());
+  for (size_t t = 2; t < block_.images.size(); ++t) {
+    for (uint32_t k = 0; k < features_[t].size(); k += 2) in.tracked_keypoints[t].push_back(k);
+  }
+  const std::vector<ImageFeatures> pristine = features_;
+  auto links_on_tracks = [&](bool seed, int& wrong, int& total) {
+    features_ = pristine;
+    CrossMatchOptions options;
+    options.seed_tracked_keypoints = seed;
+    std::vector<PairMatches> out;
+    RecordingProgress progress;
+    auto summary = RunCrossMatch(options, in, features_, out, progress);
+    EXPECT_TRUE(summary.ok()) << summary.status();
+    int on_tracks = 0;
+    wrong = total = 0;
+    for (const auto& pair : out) {
+      for (const auto& m : pair.matches) {
+        ++total;
+        on_tracks += m.feature_a < pristine[pair.image_a].size() && m.feature_a % 2 == 0;
+        const double d =
+            RayDistance(truth_[pair.image_a], IntrinsicsOf(pair.image_a),
+                        features_[pair.image_a].xy(m.feature_a), truth_[pair.image_b],
+                        IntrinsicsOf(pair.image_b), features_[pair.image_b].xy(m.feature_b));
+        wrong += d > 0.3;
+      }
+    }
+    return on_tracks;
+  };
+  int wrong_corners = 0, total_corners = 0, wrong_seeded = 0, total_seeded = 0;
+  const int corners_only = links_on_tracks(false, wrong_corners, total_corners);
+  const int seeded = links_on_tracks(true, wrong_seeded, total_seeded);
+  std::printf("links on tracked keypoints: corners only %d of %d, seeded %d of %d (wrong %d)\n",
+              corners_only, total_corners, seeded, total_seeded, wrong_seeded);
+  EXPECT_GE(seeded, corners_only + 5);
+  EXPECT_LE(wrong_seeded, total_seeded / 50);
 }
 
 TEST_F(CrossMatchScene, RejectsInconsistentInputs) {

@@ -677,6 +677,7 @@ absl::StatusOr<SfmSummary> RunSfm(const SfmOptions& options, const SfmInputs& in
                                          .origin = Eigen::Vector3d::Zero(),
                                          .aerial_points = {},
                                          .terrestrial_points = {},
+                                         .tracked_keypoints = {},
                                          .candidates = {}};
     for (const ReconSensor& s : rec.sensors) cross_inputs.intrinsics.push_back(s.intrinsics);
     for (const ReconImage& image : rec.images) {
@@ -697,6 +698,11 @@ absl::StatusOr<SfmSummary> RunSfm(const SfmOptions& options, const SfmInputs& in
     }
     // The terrestrial tie points: the streets' ground for the DSM.
     for (const Point3D& p : terrestrial_points) cross_inputs.terrestrial_points.push_back(p.xyz);
+    // Their keypoints: links there join the terrestrial tracks (CrossMatchInputs).
+    cross_inputs.tracked_keypoints.resize(n);
+    for (const Point3D& p : terrestrial_points) {
+      for (const Observation& o : p.track) cross_inputs.tracked_keypoints[o.image].push_back(o.feature);
+    }
     SubProgress match_progress(cross_progress, 0.3, 1.0);
     absl::StatusOr<cross::CrossMatchSummary> cross_summary =
         cross::RunCrossMatch(options.cross, cross_inputs, features, cross_pairs, match_progress);

@@ -1,0 +1,157 @@
+// citymesh-sfm-link-audit: how wrong are the aerial ↔ terrestrial links an sfm stage kept? (development
+// tool on simulated blocks; not used by the pipeline)
+//
+//   citymesh-sfm-link-audit --model RUN/sfm --truth BLOCK/truth/cameras.json [--json out.json]
+//
+// Every point of the COLMAP model whose track holds both aerial and terrestrial observations is
+// a link. Its terrestrial observations are intersected with the TRUE cameras (least-squares
+// midpoint of the rays; one observation: the aerial error is the distance between the two true
+// rays, seen from the aerial camera) and the point is projected into the true camera of each
+// aerial observation: the distance to the observed aerial pixel is the link's error. A correct
+// link is within a pixel or two (matching and calibration noise); a mismatch is many pixels off.
+// This separates "the links are wrong" from "the adjustment cannot use right links".
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+#include <iostream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "api/block.h"
+#include "worker/sfm/adjust/colmap_model.h"
+#include "worker/sfm/model/camera.h"
+
+namespace cm = citymesh;
+namespace sfm = citymesh::sfm;
+
+namespace {
+
+struct TrueCamera {
+  sfm::Intrinsics intrinsics;
+  sfm::Pose pose;  // local frame of the model
+  std::string platform;
+};
+
+double Percentile(std::vector<double> v, double q) {
+  if (v.empty()) return 0;
+  const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * (v.size() - 1) + 0.5));
+  std::nth_element(v.begin(), v.begin() + k, v.end());
+  return v[k];
+}
+
+nlohmann::json Stats(const std::vector<double>& errors_px) {
+  nlohmann::json j;
+  j["links"] = errors_px.size();
+  for (double q : {0.5, 0.9, 0.99}) {
+    j["p" + std::to_string(static_cast<int>(q * 100))] = Percentile(errors_px, q);
+  }
+  for (double t : {1.0, 2.0, 5.0}) {
+    const auto within = std::count_if(errors_px.begin(), errors_px.end(),
+                                      [t](double e) { return e <= t; });
+    j["share_within_" + std::to_string(static_cast<int>(t)) + "px"] =
+        errors_px.empty() ? 0.0 : static_cast<double>(within) / errors_px.size();
+  }
+  return j;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"error of the aerial-terrestrial links of an sfm model, against true cameras"};
+  std::string model_dir, truth_file, json_out;
+  app.add_option("--model", model_dir, "the sfm stage's COLMAP text folder (with origin.json)")
+      ->required();
+  app.add_option("--truth", truth_file, "truth/cameras.json of the simulated block")->required();
+  app.add_option("--json", json_out, "also write the summary here");
+  CLI11_PARSE(app, argc, argv);
+  try {
+    std::ifstream origin_in(std::filesystem::path(model_dir) / "origin.json");
+    std::ifstream truth_in(truth_file);
+    if (!origin_in) throw std::runtime_error("cannot read " + model_dir + "/origin.json");
+    if (!truth_in) throw std::runtime_error("cannot read --truth " + truth_file);
+    const nlohmann::json origin_json = nlohmann::json::parse(origin_in);
+    const Eigen::Vector3d origin(origin_json.at("origin")[0].get<double>(),
+                                 origin_json.at("origin")[1].get<double>(),
+                                 origin_json.at("origin")[2].get<double>());
+    auto truth = cm::api::ParseTruthCameras(nlohmann::json::parse(truth_in));
+    if (!truth.ok()) throw std::runtime_error(truth_file + ": " + std::string(truth.status().message()));
+    auto model = sfm::ReadColmapText(model_dir);
+    if (!model.ok()) throw std::runtime_error(std::string(model.status().message()));
+
+    std::map<std::string, const cm::api::Sensor*> sensors;
+    for (const auto& s : truth->sensors) sensors[s.id] = &s;
+    std::map<int, TrueCamera> cameras;  // by COLMAP image id
+    std::map<int, const sfm::ColmapImage*> images;
+    for (const auto& image : model->images) {
+      const cm::api::Image* t = cm::api::FindImage(*truth, image.name);
+      if (t == nullptr) throw std::runtime_error("image " + image.name + " is not in the truth");
+      const cm::api::Sensor& s = *sensors.at(t->sensor);
+      TrueCamera c;
+      c.intrinsics = sfm::Intrinsics::FromSensor(s);
+      c.pose.world_from_cam = t->world_from_cam;
+      c.pose.center = t->center - origin;
+      c.platform = std::string(cm::api::PlatformName(s.platform));
+      cameras[image.id] = c;
+      images[image.id] = &image;
+    }
+
+    std::map<std::string, std::vector<double>> errors;  // by terrestrial platform, and "all"
+    int points = 0, single_terrestrial = 0;
+    for (const auto& point : model->points) {
+      std::vector<std::pair<const TrueCamera*, Eigen::Vector2d>> aerial, terrestrial;
+      for (const auto& e : point.track) {
+        const TrueCamera& c = cameras.at(e.image_id);
+        const Eigen::Vector2d xy = images.at(e.image_id)->points2d.at(e.point2d_idx).xy;
+        (c.platform == "aerial" ? aerial : terrestrial).push_back({&c, xy});
+      }
+      if (aerial.empty() || terrestrial.empty()) continue;
+      ++points;
+      const std::string platform = terrestrial.front().first->platform;
+      // Least-squares intersection of the true terrestrial rays.
+      Eigen::Matrix3d a = Eigen::Matrix3d::Zero();
+      Eigen::Vector3d b = Eigen::Vector3d::Zero();
+      for (const auto& [c, xy] : terrestrial) {
+        const Eigen::Vector3d d = sfm::WorldRayFromPixel(c->intrinsics, c->pose, xy).normalized();
+        const Eigen::Matrix3d p = Eigen::Matrix3d::Identity() - d * d.transpose();
+        a += p;
+        b += p * c->pose.center;
+      }
+      const bool intersect = terrestrial.size() >= 2 && std::abs(a.determinant()) > 1e-6;
+      single_terrestrial += !intersect;
+      for (const auto& [c, xy] : aerial) {
+        double error_px = 0;
+        if (intersect) {
+          const Eigen::Vector3d x = a.ldlt().solve(b);
+          const auto projected = sfm::ProjectWorldPoint(c->intrinsics, c->pose, x);
+          error_px = projected ? (*projected - xy).norm() : 1e9;
+        } else {
+          // One terrestrial ray: the distance between the rays, in aerial pixels at the point.
+          const auto& [tc, txy] = terrestrial.front();
+          const Eigen::Vector3d dt = sfm::WorldRayFromPixel(tc->intrinsics, tc->pose, txy).normalized();
+          const Eigen::Vector3d da = sfm::WorldRayFromPixel(c->intrinsics, c->pose, xy).normalized();
+          const Eigen::Vector3d n = dt.cross(da);
+          const double distance_m = n.norm() < 1e-9
+                                        ? (tc->pose.center - c->pose.center).cross(da).norm()
+                                        : std::abs((c->pose.center - tc->pose.center).dot(n.normalized()));
+          const double depth_m = (point.xyz - c->pose.center).norm();
+          error_px = distance_m * c->intrinsics.fx() / std::max(depth_m, 1.0);
+        }
+        errors[platform].push_back(error_px);
+        errors["all"].push_back(error_px);
+      }
+    }
+    nlohmann::json out;
+    out["model"] = model_dir;
+    out["link_points"] = points;
+    out["link_points_with_one_terrestrial_observation"] = single_terrestrial;
+    for (const auto& [platform, e] : errors) out["aerial_error_px"][platform] = Stats(e);
+    std::cout << out.dump(1) << "\n";
+    if (!json_out.empty()) std::ofstream(json_out) << out.dump(1) << "\n";
+  } catch (const std::exception& e) {
+    std::cerr << "citymesh-sfm-link-audit: error: " << e.what() << "\n";
+    return 1;
+  }
+  return 0;
+}
