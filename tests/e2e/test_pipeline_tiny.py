@@ -113,15 +113,18 @@ class PipelineTinyTest(unittest.TestCase):
                           "registered_by_platform": self.summary["registered_by_platform"],
                           "terrestrial_images_with_15_aerial_ties":
                               self.summary["terrestrial_images_with_15_aerial_ties"]}))
-        # Regression guards: the aerial block within one GSD (0.025 m measured), the MMS block
-        # (whose GNSS is 2.8 m off) within 0.1 m and at least 10x closer to the truth than its
-        # GNSS (0.042-0.046 m measured since the rig extrinsics hold to their calibration;
-        # 0.11-0.14 m before).
+        # Regression guards: the aerial block within one GSD (0.016 m measured), the MMS block
+        # (whose GNSS is 2.8 m off) within 0.1 m and 0.1° and at least 10x closer to the truth
+        # than its GNSS (0.024 m / 0.066° measured with the rig extrinsics held to their
+        # calibration at 2 mm / 0.01°), and the backpack (GNSS 3.7 m off, 1.5 m steps along the
+        # alley since session 14) within 0.3 m (0.145 m measured; 1.8 m with the old 3 m steps).
         self.assertLessEqual(final["aerial"]["center_rmse_m"], self.aerial_gsd_m, final["aerial"])
         self.assertLessEqual(final["aerial"]["rotation_rmse_deg"], 0.05, final["aerial"])
         self.assertLessEqual(final["mms"]["center_rmse_m"], 0.1, final["mms"])
+        self.assertLessEqual(final["mms"]["rotation_rmse_deg"], 0.1, final["mms"])
         self.assertLessEqual(10 * final["mms"]["center_rmse_m"], initial["mms"]["center_rmse_m"],
                              (final["mms"], initial["mms"]))
+        self.assertLessEqual(final["backpack"]["center_rmse_m"], 0.3, final["backpack"])
 
     def test_cross_platform_links(self):
         self.assertIsNotNone(self.summary, self.log[-4000:])
@@ -136,11 +139,12 @@ class PipelineTinyTest(unittest.TestCase):
                           "cross_seconds": cross["seconds"],
                           "terrestrial_images_with_15_aerial_ties":
                               self.summary["terrestrial_images_with_15_aerial_ties"]}))
-        # 2-6 images with 130-230 links measured since the rig fix (15-17 and 650-920 with
-        # sfm.cross_guided_recall_mode, off by default, issue 4); only the two nadir images of
-        # tiny see the street, so most MMS side cameras cannot be linked.
-        self.assertGreaterEqual(cross["linked_images"], 2, cross["linked_images"])
-        self.assertGreater(self.summary["cross_links"], 60, self.summary["cross_links"])
+        # 13-15 images with 1,130-1,170 links kept measured since the guided matching is also
+        # seeded with the tracked terrestrial keypoints (2-6 and 130-230 before); only the two
+        # nadir images of tiny see the street (its obliques look 75-200 m away, past the MMS
+        # road), so most MMS side cameras cannot be linked.
+        self.assertGreaterEqual(cross["linked_images"], 6, cross["linked_images"])
+        self.assertGreater(self.summary["cross_links"], 400, self.summary["cross_links"])
 
 
     def test_glb_passes_the_khronos_validator(self):

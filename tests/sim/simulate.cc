@@ -104,8 +104,12 @@ Preset MakePreset(const std::string& name, const Scene& scene) {
     p.mms.width = 512, p.mms.height = 384, p.mms.fx = 330, p.mms.spacing_m = 3.0;
     p.mms.runs = {{road, SAtX(road, bx + 22), SAtX(road, bx + 40)}};
     p.backpack.width = 512, p.backpack.height = 384, p.backpack.fx = 290;
-    p.backpack.spacing_m = 3.0;
-    p.backpack.runs = {{scene.alley_path, 0.0, 24.0}};
+    // 1.5 m steps along the first leg of the alley, to the corner (from there the right camera
+    // looks down the second leg into the covered end). With 3 m steps over 24 m the side cameras,
+    // 1.5 m from the walls, shared nothing from one station to the next and the backpack chain
+    // broke in the alley (SfM centre RMSE 1.8 m on seed 7; 0.15 m with these steps).
+    p.backpack.spacing_m = 1.5;
+    p.backpack.runs = {{scene.alley_path, 0.0, 16.5}};
     p.lidar.profile_spacing_m = 0.25;
   } else if (name == "small") {
     p.aerial.width = 800, p.aerial.height = 600, p.aerial.fx = 1000, p.aerial.height_m = 120;
