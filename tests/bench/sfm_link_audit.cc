@@ -4,11 +4,12 @@
 //   citymesh-sfm-link-audit --model RUN/sfm --truth BLOCK/truth/cameras.json [--json out.json]
 //
 // Every point of the COLMAP model whose track holds both aerial and terrestrial observations is
-// a link. Its terrestrial observations are intersected with the TRUE cameras (least-squares
-// midpoint of the rays; one observation: the aerial error is the distance between the two true
-// rays, seen from the aerial camera) and the point is projected into the true camera of each
-// aerial observation: the distance to the observed aerial pixel is the link's error. A correct
-// link is within a pixel or two (matching and calibration noise); a mismatch is many pixels off.
+// a link. For each of its aerial observations, the error is the distance between its TRUE ray
+// and the true rays of the track's terrestrial observations (median over them), seen from the
+// aerial camera, in aerial pixels. A mismatch ALONG the epipolar line (a depth error along the
+// terrestrial ray) keeps the rays intersecting and is not seen; scoring that would need the true
+// surface (a ray cast into truth/mesh.ply, not done here). A correct link is within a pixel or two
+// (matching and calibration noise); a mismatch across the epipolar line is many pixels off.
 // This separates "the links are wrong" from "the adjustment cannot use right links".
 #include <CLI/CLI.hpp>
 #include <algorithm>
@@ -109,35 +110,26 @@ int main(int argc, char** argv) {
       if (aerial.empty() || terrestrial.empty()) continue;
       ++points;
       const std::string platform = terrestrial.front().first->platform;
-      // Least-squares intersection of the true terrestrial rays.
-      Eigen::Matrix3d a = Eigen::Matrix3d::Zero();
-      Eigen::Vector3d b = Eigen::Vector3d::Zero();
-      for (const auto& [c, xy] : terrestrial) {
-        const Eigen::Vector3d d = sfm::WorldRayFromPixel(c->intrinsics, c->pose, xy).normalized();
-        const Eigen::Matrix3d p = Eigen::Matrix3d::Identity() - d * d.transpose();
-        a += p;
-        b += p * c->pose.center;
-      }
-      const bool intersect = terrestrial.size() >= 2 && std::abs(a.determinant()) > 1e-6;
-      single_terrestrial += !intersect;
+      // Per aerial observation: the distance between its true ray and each terrestrial
+      // observation's true ray, in aerial pixels at the point; the median over the terrestrial
+      // observations (a mismatched terrestrial keypoint in the track does not blame the link).
+      // Not a triangulation of the terrestrial rays: their baselines are short, and a depth error
+      // along them would show as an aerial error of a correct link.
+      single_terrestrial += terrestrial.size() == 1;
       for (const auto& [c, xy] : aerial) {
-        double error_px = 0;
-        if (intersect) {
-          const Eigen::Vector3d x = a.ldlt().solve(b);
-          const auto projected = sfm::ProjectWorldPoint(c->intrinsics, c->pose, x);
-          error_px = projected ? (*projected - xy).norm() : 1e9;
-        } else {
-          // One terrestrial ray: the distance between the rays, in aerial pixels at the point.
-          const auto& [tc, txy] = terrestrial.front();
-          const Eigen::Vector3d dt = sfm::WorldRayFromPixel(tc->intrinsics, tc->pose, txy).normalized();
-          const Eigen::Vector3d da = sfm::WorldRayFromPixel(c->intrinsics, c->pose, xy).normalized();
+        const Eigen::Vector3d da = sfm::WorldRayFromPixel(c->intrinsics, c->pose, xy).normalized();
+        const double depth_m = (point.xyz - c->pose.center).norm();
+        std::vector<double> per_terrestrial;
+        for (const auto& [tc, txy] : terrestrial) {
+          const Eigen::Vector3d dt =
+              sfm::WorldRayFromPixel(tc->intrinsics, tc->pose, txy).normalized();
           const Eigen::Vector3d n = dt.cross(da);
-          const double distance_m = n.norm() < 1e-9
-                                        ? (tc->pose.center - c->pose.center).cross(da).norm()
-                                        : std::abs((c->pose.center - tc->pose.center).dot(n.normalized()));
-          const double depth_m = (point.xyz - c->pose.center).norm();
-          error_px = distance_m * c->intrinsics.fx() / std::max(depth_m, 1.0);
+          const double distance_m =
+              n.norm() < 1e-9 ? (tc->pose.center - c->pose.center).cross(da).norm()
+                              : std::abs((c->pose.center - tc->pose.center).dot(n.normalized()));
+          per_terrestrial.push_back(distance_m * c->intrinsics.fx() / std::max(depth_m, 1.0));
         }
+        const double error_px = Percentile(per_terrestrial, 0.5);
         errors[platform].push_back(error_px);
         errors["all"].push_back(error_px);
       }
