@@ -39,18 +39,30 @@ double PeakMemoryMb() {
   return 0;
 }
 
-// Sparse points that project into the camera's image (in front of it), occlusion ignored: the
-// stand-in for the reference's own points when the model gave it none (terrestrial images
-// placed through their rig may have no triangulated observation).
-std::vector<int> FrustumPoints(const sfm::ColmapModel& model, const sfm::Intrinsics& k,
-                               const sfm::Pose& pose) {
-  std::vector<int> out;
+// The sparse points a camera would see, as a stand-in for the reference's own points when the
+// model gave it none (terrestrial images placed through their rig may have no triangulated
+// observation): of the points that project into its image (in front of it), the nearest in each
+// cell of a coarse grid, a z-buffer at cell resolution. All points inside the frustum would do if
+// nothing were occluded; in a 3 m alley they are mostly the streets and roofs behind the wall
+// 1.5 m away, and their median depth (tens of metres) chose neighbours 6 m further on that do not
+// see the wall at all.
+std::vector<int> VisibleFrustumPoints(const sfm::ColmapModel& model, const sfm::Intrinsics& k,
+                                      const sfm::Pose& pose) {
+  constexpr int kCols = 8, kRows = 6;
+  std::vector<std::pair<double, int>> nearest(kCols * kRows, {0.0, -1});
   for (int p = 0; p < static_cast<int>(model.points.size()); ++p) {
     const auto px = sfm::ProjectWorldPoint(k, pose, model.points[p].xyz);
-    if (px && px->x() >= 0 && px->y() >= 0 && px->x() < k.width && px->y() < k.height) {
-      out.push_back(p);
-    }
+    if (!px || px->x() < 0 || px->y() < 0 || px->x() >= k.width || px->y() >= k.height) continue;
+    const double depth = pose.CamFromWorld(model.points[p].xyz).z();
+    const int cell = std::min(kRows - 1, static_cast<int>(px->y() * kRows / k.height)) * kCols +
+                     std::min(kCols - 1, static_cast<int>(px->x() * kCols / k.width));
+    if (nearest[cell].second < 0 || depth < nearest[cell].first) nearest[cell] = {depth, p};
   }
+  std::vector<int> out;
+  for (const auto& [depth, p] : nearest) {
+    if (p >= 0) out.push_back(p);
+  }
+  std::sort(out.begin(), out.end());
   return out;
 }
 
@@ -302,7 +314,7 @@ std::vector<int> DenseNeighbors(const DenseOptions& options, const sfm::ColmapMo
       if (c.id != model.images[ref].camera_id) continue;
       absl::StatusOr<sfm::Intrinsics> k = IntrinsicsFromColmap(c);
       if (!k.ok()) break;
-      for (int p : FrustumPoints(model, *k, poses[ref])) {
+      for (int p : VisibleFrustumPoints(model, *k, poses[ref])) {
         ref_depths.push_back(poses[ref].CamFromWorld(model.points[p].xyz).z());
       }
     }
@@ -482,7 +494,7 @@ absl::StatusOr<DenseSummary> RunDense(const DenseOptions& options, const DenseIn
         if (static_cast<int>(ids.size()) < options.rectify.min_points) {
           ids = static_cast<int>(points_of[r].size()) >= options.rectify.min_points
                     ? points_of[r]
-                    : FrustumPoints(model, full, poses[r]);
+                    : VisibleFrustumPoints(model, full, poses[r]);
         }
         for (int p : ids) shared.push_back(model.points[p].xyz);
         const Eigen::Vector3d baseline = poses[j].center - poses[r].center;

@@ -126,8 +126,9 @@ struct DenseSummary {
 // geometric_fallback and too few of those, views looking the same way (axes within
 // max_view_angle_deg / 2) that see the reference's median sparse point near their image centre with
 // a triangulation angle within bounds, ranked after the tie-based ones (a reference without
-// triangulated observations uses the sparse points inside its frustum, occlusion ignored,
-// for its median scene point and its disparity ranges). `platforms` holds one
+// triangulated observations uses the nearest sparse point in each cell of a coarse grid over its
+// image, a cell-resolution z-buffer of the points inside its frustum, for its median scene point
+// and its disparity ranges). `platforms` holds one
 // platform per model image (same order). Returns model image indices.
 std::vector<int> DenseNeighbors(const DenseOptions& options, const sfm::ColmapModel& model,
                                 const std::vector<api::Platform>& platforms, int ref);

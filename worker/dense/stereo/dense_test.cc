@@ -276,5 +276,49 @@ TEST(Dense, IntrinsicsFromColmapModels) {
   EXPECT_FALSE(IntrinsicsFromColmap(c).ok());
 }
 
+// A backpack side camera 1.5 m from an alley wall, with no triangulated point of its own: the
+// wall's points (seen by the other views) are few next to the streets and roofs behind the wall.
+// The fallback must choose the views 1 m along the wall, not the one 6 m on that sees what lies
+// behind it.
+TEST(DenseNeighbors, FallbackOfAViewWithoutPointsUsesTheSurfaceItSees) {
+  sfm::ColmapModel model;
+  model.cameras.push_back({1, "PINHOLE", 512, 384, {300, 300, 256, 192}});
+  // Camera axes in the world: right +x, down −z, forward +y (towards the wall at y = 1.5).
+  Eigen::Matrix3d world_from_cam;
+  world_from_cam << 1, 0, 0, 0, 0, 1, 0, -1, 0;
+  const std::vector<double> along = {0.0, 1.0, -1.0, 6.0};  // reference, two near, one far
+  for (size_t i = 0; i < along.size(); ++i) {
+    sfm::ColmapImage image;
+    image.id = static_cast<int>(i) + 1;
+    image.camera_id = 1;
+    image.name = "view" + std::to_string(i);
+    const Eigen::Vector3d center(along[i], 0, 1.5);
+    image.cam_from_world = Eigen::Quaterniond(world_from_cam.transpose());
+    image.translation = -(world_from_cam.transpose() * center);
+    model.images.push_back(image);
+  }
+  int64_t id = 1;
+  auto add_point = [&](const Eigen::Vector3d& xyz) {
+    sfm::ColmapPoint3D point;
+    point.id = id++;
+    point.xyz = xyz;
+    for (int image_id : {2, 3, 4}) point.track.push_back({image_id, 0});  // never the reference
+    model.points.push_back(point);
+  };
+  for (double x = -2; x <= 8; x += 0.25) {
+    for (double z = 0.2; z <= 2.8; z += 0.25) add_point({x, 1.5, z});  // the wall: 451 points
+  }
+  for (double x = -30; x <= 40; x += 1) {
+    for (double z = 0; z <= 20; z += 1) add_point({x, 30, z});  // behind it: 1,491 points
+  }
+  const std::vector<api::Platform> platforms(model.images.size(), api::Platform::kBackpack);
+  DenseOptions options;
+  const std::vector<int> neighbors = DenseNeighbors(options, model, platforms, 0);
+  ASSERT_FALSE(neighbors.empty());
+  for (int j : neighbors) EXPECT_NE(j, 3) << "the view 6 m on sees the streets behind the wall";
+  EXPECT_TRUE(std::find(neighbors.begin(), neighbors.end(), 1) != neighbors.end());
+  EXPECT_TRUE(std::find(neighbors.begin(), neighbors.end(), 2) != neighbors.end());
+}
+
 }  // namespace
 }  // namespace citymesh::dense
