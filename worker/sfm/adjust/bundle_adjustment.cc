@@ -739,7 +739,10 @@ nlohmann::json ToJson(const std::vector<GcpResidual>& residuals) {
   nlohmann::json out = nlohmann::json::array();
   for (const GcpResidual& r : residuals) {
     nlohmann::json j = {{"id", r.id}, {"observations", r.observations}, {"estimated", r.estimated}};
-    if (r.estimated) j["delta_m"] = {r.delta_m.x(), r.delta_m.y(), r.delta_m.z()};
+    if (r.estimated) {
+      j["delta_m"] = {r.delta_m.x(), r.delta_m.y(), r.delta_m.z()};
+      j["sigma_m"] = {r.sigma_m.x(), r.sigma_m.y(), r.sigma_m.z()};
+    }
     out.push_back(std::move(j));
   }
   return out;
@@ -749,7 +752,8 @@ nlohmann::json ToJson(const GcpRmse& r) {
   return {{"points", r.points},
           {"rmse_3d_m", r.rmse_3d_m},
           {"rmse_horizontal_m", r.rmse_horizontal_m},
-          {"rmse_vertical_m", r.rmse_vertical_m}};
+          {"rmse_vertical_m", r.rmse_vertical_m},
+          {"expected_rmse_3d_m", r.expected_rmse_3d_m}};
 }
 
 }  // namespace
@@ -857,7 +861,8 @@ absl::StatusOr<BundleSummary> RunBundleAdjustment(const BundleOptions& options, 
   }
   summary.control = ComputeGcpRmse(summary.control_residuals);
   // Check points only now, from the adjusted orientation: they never entered the problem.
-  summary.check_residuals = TriangulateGcps(options.check_triangulation, rec, api::GcpRole::kCheck);
+  summary.check_residuals =
+      TriangulateGcps(options.check_triangulation, rec, api::GcpRole::kCheck, options.gcp_sigma_px);
   summary.check_points = static_cast<int>(summary.check_residuals.size());
   summary.check = ComputeGcpRmse(summary.check_residuals);
   summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();

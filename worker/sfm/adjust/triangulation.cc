@@ -348,8 +348,38 @@ FilterSummary FilterObservations(const FilterOptions& options, Reconstruction& r
   return s;
 }
 
+namespace {
+
+// σ (X Y Z) of a point intersected from `obs` with the cameras held: σ_px²·(JᵀJ)⁻¹, J the
+// projections' Jacobian by central differences (1 mm steps). Zero when the geometry is singular.
+Eigen::Vector3d IntersectionSigma(const Reconstruction& rec, const std::vector<Observation>& obs,
+                                  const Eigen::Vector3d& xyz, double sigma_px) {
+  Eigen::Matrix3d normal = Eigen::Matrix3d::Zero();
+  constexpr double kStep = 1e-3;
+  for (const Observation& o : obs) {
+    const Intrinsics& k = rec.IntrinsicsOf(o.image);
+    const Pose& pose = rec.images[o.image].pose;
+    Eigen::Matrix<double, 2, 3> j;
+    bool ok = true;
+    for (int axis = 0; axis < 3 && ok; ++axis) {
+      Eigen::Vector3d d = Eigen::Vector3d::Zero();
+      d[axis] = kStep;
+      const auto plus = ProjectWorldPoint(k, pose, xyz + d);
+      const auto minus = ProjectWorldPoint(k, pose, xyz - d);
+      ok = plus && minus;
+      if (ok) j.col(axis) = (*plus - *minus) / (2 * kStep);
+    }
+    if (ok) normal += j.transpose() * j;
+  }
+  Eigen::FullPivLU<Eigen::Matrix3d> lu(normal);
+  if (!lu.isInvertible()) return Eigen::Vector3d::Zero();
+  return (sigma_px * sigma_px * lu.inverse()).diagonal().cwiseMax(0).cwiseSqrt();
+}
+
+}  // namespace
+
 std::vector<GcpResidual> TriangulateGcps(const TriangulationOptions& options, Reconstruction& rec,
-                                         api::GcpRole role) {
+                                         api::GcpRole role, double measurement_sigma_px) {
   std::vector<GcpResidual> out;
   for (ReconGcp& gcp : rec.gcps) {
     if (gcp.role != role) continue;
@@ -366,6 +396,7 @@ std::vector<GcpResidual> TriangulateGcps(const TriangulationOptions& options, Re
       gcp.estimated = tp.xyz;
       r.estimated = true;
       r.delta_m = tp.xyz - gcp.xyz;
+      r.sigma_m = IntersectionSigma(rec, obs, tp.xyz, measurement_sigma_px);
     } else {
       gcp.estimated.reset();
     }
@@ -376,10 +407,11 @@ std::vector<GcpResidual> TriangulateGcps(const TriangulationOptions& options, Re
 
 GcpRmse ComputeGcpRmse(const std::vector<GcpResidual>& residuals) {
   GcpRmse rmse;
-  double sum3 = 0, sumh = 0, sumv = 0;
+  double sum3 = 0, sumh = 0, sumv = 0, sum_expected = 0;
   for (const GcpResidual& r : residuals) {
     if (!r.estimated) continue;
     ++rmse.points;
+    sum_expected += r.sigma_m.squaredNorm();
     sum3 += r.delta_m.squaredNorm();
     sumh += r.delta_m.head<2>().squaredNorm();
     sumv += r.delta_m.z() * r.delta_m.z();
@@ -388,6 +420,7 @@ GcpRmse ComputeGcpRmse(const std::vector<GcpResidual>& residuals) {
     rmse.rmse_3d_m = std::sqrt(sum3 / rmse.points);
     rmse.rmse_horizontal_m = std::sqrt(sumh / rmse.points);
     rmse.rmse_vertical_m = std::sqrt(sumv / rmse.points);
+    rmse.expected_rmse_3d_m = std::sqrt(sum_expected / rmse.points);
   }
   return rmse;
 }

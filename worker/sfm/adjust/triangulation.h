@@ -90,18 +90,28 @@ struct GcpResidual {
   int observations = 0;  // in registered images
   bool estimated = false;
   Eigen::Vector3d delta_m = Eigen::Vector3d::Zero();  // model − surveyed (dX dY dZ)
+  // σ of the intersection itself (X Y Z, metres): the image measurements' σ propagated through
+  // the rays with the cameras held (σ²·(JᵀJ)⁻¹ of the projections). Two nearly parallel nadir
+  // rays give a σZ of several GSD, which then bounds what the residual can show about the model.
+  Eigen::Vector3d sigma_m = Eigen::Vector3d::Zero();
 };
 
 struct GcpRmse {
   int points = 0;  // with a residual
   double rmse_3d_m = 0, rmse_horizontal_m = 0, rmse_vertical_m = 0;
+  // The 3D RMSE the intersections' own σ alone would give (√ mean |σ|²): a residual RMSE near it
+  // says the points cannot tell the model's error apart from their measurement.
+  double expected_rmse_3d_m = 0;
 };
 
 // Triangulates every GCP of `role` from its observations in registered images with the current
 // orientation (sets ReconGcp::estimated) and returns the residuals; used for check points after
 // the adjustment and by georeferencing.
+// `measurement_sigma_px` is the σ of one image measurement (BundleOptions::gcp_sigma_px), for
+// GcpResidual::sigma_m.
 std::vector<GcpResidual> TriangulateGcps(const TriangulationOptions& options,
-                                         Reconstruction& reconstruction, api::GcpRole role);
+                                         Reconstruction& reconstruction, api::GcpRole role,
+                                         double measurement_sigma_px = 0.5);
 GcpRmse ComputeGcpRmse(const std::vector<GcpResidual>& residuals);
 
 }  // namespace citymesh::sfm

@@ -75,6 +75,32 @@ std::vector<Observation> Project(const Reconstruction& rec, const Eigen::Vector3
   return obs;
 }
 
+// The σ of a check point's intersection follows the ray geometry: two nadir views from 50 m
+// (f 1000 px, 0.5 px per measurement) give σZ ≈ H²/(f·B)·√2·σ = 0.177 m at B = 10 m and four
+// times less at B = 40 m, σX ≈ H/f·σ/√2 = 0.018 m for both.
+TEST(TriangulationTest, CheckPointSigmaFollowsTheBaseline) {
+  for (double baseline : {10.0, 40.0}) {
+    Reconstruction rec = TwoCameras(baseline);
+    for (ReconImage& image : rec.images) image.registered = true;
+    ReconGcp gcp;
+    gcp.id = "CHK";
+    gcp.role = api::GcpRole::kCheck;
+    gcp.xyz = Eigen::Vector3d(0.5, -0.3, 0);
+    for (const Observation& o : Project(rec, gcp.xyz)) gcp.observations.push_back({o.image, o.uv_px});
+    rec.gcps.push_back(gcp);
+    const std::vector<GcpResidual> r =
+        TriangulateGcps(TriangulationOptions(), rec, api::GcpRole::kCheck, 0.5);
+    ASSERT_EQ(r.size(), 1u);
+    ASSERT_TRUE(r[0].estimated);
+    EXPECT_LT(r[0].delta_m.norm(), 1e-6);
+    const double want_z = 2500.0 / (1000.0 * baseline) * std::sqrt(2.0) * 0.5;
+    EXPECT_NEAR(r[0].sigma_m.z(), want_z, 0.1 * want_z) << baseline;
+    EXPECT_NEAR(r[0].sigma_m.x(), 0.05 * 0.5 / std::sqrt(2.0), 0.004) << baseline;
+    const GcpRmse rmse = ComputeGcpRmse(r);
+    EXPECT_NEAR(rmse.expected_rmse_3d_m, r[0].sigma_m.norm(), 1e-12);
+  }
+}
+
 TEST(TriangulationTest, RejectionReasons) {
   TriangulationOptions options;
   options.drop_outlier_observations = false;

@@ -524,16 +524,19 @@ nlohmann::json SfmSummary::ToJson() const {
   for (const SfmStepSummary& s : steps) steps_json.push_back(s.ToJson());
   nlohmann::json checks = nlohmann::json::array();
   for (const GcpResidual& r : check_residuals) {
-    checks.push_back({{"id", r.id},
-                      {"observations", r.observations},
-                      {"estimated", r.estimated},
-                      {"d_xyz_m", Vec(r.delta_m)}});
+    nlohmann::json check = {{"id", r.id},
+                            {"observations", r.observations},
+                            {"estimated", r.estimated},
+                            {"d_xyz_m", Vec(r.delta_m)}};
+    if (r.estimated) check["sigma_m"] = Vec(r.sigma_m);  // the intersection's own σ
+    checks.push_back(std::move(check));
   }
   auto rmse = [](const GcpRmse& r) {
     return nlohmann::json{{"points", r.points},
                           {"rmse_3d_m", r.rmse_3d_m},
                           {"rmse_horizontal_m", r.rmse_horizontal_m},
-                          {"rmse_vertical_m", r.rmse_vertical_m}};
+                          {"rmse_vertical_m", r.rmse_vertical_m},
+                          {"expected_rmse_3d_m", r.expected_rmse_3d_m}};
   };
   return {{"images", images},
           {"images_by_platform", images_by_platform},
