@@ -123,10 +123,7 @@ int main(int argc, char** argv) {
         for (const auto& [tc, txy] : terrestrial) {
           const Eigen::Vector3d dt =
               sfm::WorldRayFromPixel(tc->intrinsics, tc->pose, txy).normalized();
-          const Eigen::Vector3d n = dt.cross(da);
-          const double distance_m =
-              n.norm() < 1e-9 ? (tc->pose.center - c->pose.center).cross(da).norm()
-                              : std::abs((c->pose.center - tc->pose.center).dot(n.normalized()));
+          const double distance_m = sfm::RayDistance(tc->pose.center, dt, c->pose.center, da);
           per_terrestrial.push_back(distance_m * c->intrinsics.fx() / std::max(depth_m, 1.0));
         }
         const double error_px = Percentile(per_terrestrial, 0.5);

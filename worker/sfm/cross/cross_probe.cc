@@ -101,14 +101,6 @@ sfm::Pose PoseOf(const cm::api::Image& image, const Eigen::Vector3d& origin) {
   return p;
 }
 
-// Distance between the lines through two rays (parallel rays: distance of a's origin to b).
-double RayDistance(const Eigen::Vector3d& ca, const Eigen::Vector3d& da, const Eigen::Vector3d& cb,
-                   const Eigen::Vector3d& db) {
-  const Eigen::Vector3d n = da.cross(db);
-  if (n.norm() < 1e-9) return (ca - cb).cross(db).norm();
-  return std::abs((cb - ca).dot(n.normalized()));
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -390,7 +382,7 @@ int main(int argc, char** argv) {
       const Eigen::Vector2d pt = features[t].xy(m.feature_a), pa = features[a].xy(m.feature_b);
       if (m.feature_a < original_sizes[t]) ++snapped;
       const double d =
-          RayDistance(truth_poses[t].center, sfm::WorldRayFromPixel(kt, truth_poses[t], pt),
+          sfm::RayDistance(truth_poses[t].center, sfm::WorldRayFromPixel(kt, truth_poses[t], pt),
                       truth_poses[a].center, sfm::WorldRayFromPixel(ka, truth_poses[a], pa));
       distances.push_back(d);
       ++total;

@@ -163,10 +163,8 @@ Intrinsics MakeIntrinsics(int w, int h, double f) {
 
 double RayDistance(const Pose& pa, const Intrinsics& ka, const Eigen::Vector2d& a, const Pose& pb,
                    const Intrinsics& kb, const Eigen::Vector2d& b) {
-  const Eigen::Vector3d da = WorldRayFromPixel(ka, pa, a), db = WorldRayFromPixel(kb, pb, b);
-  const Eigen::Vector3d n = da.cross(db);
-  if (n.norm() < 1e-9) return (pa.center - pb.center).cross(db).norm();
-  return std::abs((pb.center - pa.center).dot(n.normalized()));
+  return sfm::RayDistance(pa.center, WorldRayFromPixel(ka, pa, a), pb.center,
+                          WorldRayFromPixel(kb, pb, b));
 }
 
 TEST(CrossMatchOptions, DefaultsAreValid) { EXPECT_TRUE(CrossMatchOptions().Check().ok()); }

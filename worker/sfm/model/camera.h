@@ -9,6 +9,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <cmath>
 #include <Eigen/Geometry>
 #include <optional>
 
@@ -78,6 +79,15 @@ Eigen::Vector2d NormalizedFromPixel(const Intrinsics& intrinsics, const Eigen::V
 // Unit ray in world axes through a pixel.
 Eigen::Vector3d WorldRayFromPixel(const Intrinsics& intrinsics, const Pose& pose,
                                   const Eigen::Vector2d& pixel);
+
+// Distance between the lines through two rays with unit directions (parallel rays: the distance
+// of a's origin to line b). Two rays of one true correspondence meet: 0 up to the noise.
+inline double RayDistance(const Eigen::Vector3d& origin_a, const Eigen::Vector3d& direction_a,
+                          const Eigen::Vector3d& origin_b, const Eigen::Vector3d& direction_b) {
+  const Eigen::Vector3d n = direction_a.cross(direction_b);
+  if (n.norm() < 1e-9) return (origin_a - origin_b).cross(direction_b).norm();
+  return std::abs((origin_b - origin_a).dot(n.normalized()));
+}
 
 inline Eigen::Vector2d PixelFromOpenCv(float x, float y) { return {x + 0.5, y + 0.5}; }
 inline Eigen::Vector2f OpenCvFromPixel(const Eigen::Vector2d& p) {
