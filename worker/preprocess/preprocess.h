@@ -14,10 +14,10 @@
 //
 // Why after sfm: selection needs the sparse aerial cloud; the colour statistics are taken on
 // surface points both aerial and terrestrial images see (the same surface, so the histograms
-// differ by the platforms' colour response only, not by content); moving objects
-// need geometry (the colour points: a sparse point seen by both groups, found by projection
-// because the two blocks are adjusted apart by default). `features` therefore reads only the manifest's platform masks and stays
-// reusable per dataset (its reuse key is its own options member only; see api/pipeline.cc).
+// differ by the platforms' colour response only, not by content): the tie points that link
+// the platforms; moving objects need geometry. `features` therefore reads only the manifest's
+// platform masks and stays reusable per dataset (its reuse key is its own options member only;
+// see api/pipeline.cc).
 #pragma once
 
 #include <Eigen/Core>
@@ -173,16 +173,23 @@ using ColourLut = cv::Mat;  // 1×256 CV_8UC3 (BGR), applied with cv::LUT
 
 struct EqualizeOptions {
   bool enabled = true;
-  // "surface_points": histograms of the colours the platforms record for the same surface points
-  // (sparse points that an aerial and a terrestrial image both see: projected inside, not behind
-  // the view's nearest sparse surface; mean over footprint_m at the projection);
+  // Where the colour pairs come from (mean over footprint_m around the pixel in every view):
+  // "links": the tie points whose track joins aerial and terrestrial images (the sfm stage's
+  // cross-platform links), at their observed pixels; falls back to "surface_points" when the
+  // model has fewer than min_link_points of them;
+  // "surface_points": sparse points that an aerial and a terrestrial image both see by
+  // projection (inside, not behind the view's nearest sparse surface);
   // "images": histograms of whole images (every sample_step_px-th pixel), the paper's way.
-  std::string source = "surface_points";
+  // Held-out mean ΔE76 (see `EqualizeSummary`): tiny7b links 12.9 → 4.1 (−68 %, 533 links),
+  // surface_points 19.8 → 18.9 (−5 %); small7 links 12.1 → 7.0 (−42 %; median 4.2: the MMS
+  // links on the road carry the campaigns' different shadows and cars), surface_points −12 %.
+  std::string source = "links";
+  int min_link_points = 50;
+  int min_link_track_length = 2;  // observations in the track, aerial and terrestrial together
   // "platform": one table per terrestrial platform (the campaign's exposure and white balance);
   // "image": one per image, from its own samples, falling back to its platform's table with
-  // fewer than min_image_samples. On tiny7 (held-out ΔE76, surface points): image −7 %,
-  // platform +6 %, source "images" +16 %; the per-image table also absorbs the sun's angle on
-  // what the image sees.
+  // fewer than min_image_samples. Measured on tiny7 with "surface_points" (held-out ΔE76):
+  // image −7 %, platform +6 %, source "images" +16 %.
   std::string scope = "image";
   int sample_step_px = 4;
   // Surface points: colour = mean over a square of this size on the surface in each view.
@@ -194,11 +201,14 @@ struct EqualizeOptions {
 struct EqualizeSummary {
   bool enabled = true;
   std::string source, scope;
-  int surface_points = 0;  // sparse points seen by aerial and terrestrial images
+  std::string source_used;  // source, or "surface_points" after a fallback
+  int link_points = 0;       // tie points with aerial and terrestrial observations
+  int surface_points = 0;    // sparse points seen by aerial and terrestrial images (pairs used)
   std::map<std::string, int> samples_per_platform;
   // Mean CIE ΔE76 between the aerial and the terrestrial colour of held-out tie points (every
   // other point; the tables for this figure are fitted on the others), before and after.
   double delta_e76_before = 0, delta_e76_after = 0, delta_e76_reduction = 0;
+  double delta_e76_after_median = 0;
   int evaluation_points = 0;
   int images = 0;
   double seconds = 0;

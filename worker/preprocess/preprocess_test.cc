@@ -5,6 +5,7 @@
 #include <cmath>
 #include <random>
 
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "worker/sfm/features/features.h"
@@ -153,14 +154,15 @@ cv::Vec3b WallColour(double x, double z) {
           ch(std::cos(4.3 * x - 1.1 * z))};
 }
 
-cv::Mat RenderWall(const sfm::Intrinsics& k, const sfm::Pose& pose) {
+// pattern_m stretches the wall's colour pattern (1: periods of 1.5-4 m).
+cv::Mat RenderWall(const sfm::Intrinsics& k, const sfm::Pose& pose, double pattern_m = 1) {
   cv::Mat image(k.height, k.width, CV_8UC3);
   for (int r = 0; r < k.height; ++r) {
     for (int c = 0; c < k.width; ++c) {
       const Eigen::Vector3d ray = sfm::WorldRayFromPixel(k, pose, {c + 0.5, r + 0.5});
       const double t = (10 - pose.center.y()) / ray.y();
       const Eigen::Vector3d x = pose.center + t * ray;
-      image.at<cv::Vec3b>(r, c) = WallColour(x.x(), x.z());
+      image.at<cv::Vec3b>(r, c) = WallColour(x.x() / pattern_m, x.z() / pattern_m);
     }
   }
   return image;
@@ -217,6 +219,89 @@ TEST(DetectMoving, FindsTheObjectOnlyOneStationSeesAndFeaturesAvoidIt) {
     EXPECT_EQ(moving.at<uint8_t>(static_cast<int>(kp.y), static_cast<int>(kp.x)), 0)
         << "keypoint inside the moving mask at " << kp.x << ", " << kp.y;
   }
+}
+
+// A campaign's colour response: per-channel gain and gamma (BGR), monotone, unclipped.
+cv::Mat CampaignResponse(const cv::Mat& bgr) {
+  cv::Mat out = bgr.clone();
+  const double gain[3] = {0.8, 0.95, 1.1}, gamma[3] = {1.1, 0.9, 0.8};
+  out.forEach<cv::Vec3b>([&](cv::Vec3b& px, const int*) {
+    for (int ch = 0; ch < 3; ++ch) {
+      px[ch] = cv::saturate_cast<uint8_t>(255 * gain[ch] * std::pow(px[ch] / 255.0, gamma[ch]) * 0.9);
+    }
+  });
+  return out;
+}
+
+TEST(RunEqualize, LinksGiveTablesThatUndoTheCampaignResponse) {
+  const std::filesystem::path dir =
+      std::filesystem::path(::testing::TempDir()) / "preprocess_equalize";
+  std::filesystem::create_directories(dir / "images");
+  const sfm::Intrinsics k = Camera(320, 240, 250);
+  api::Block block;
+  Model model;
+  // An aerial view 30 m and a terrestrial one 10 m in front of the wall at y = 10 (its colours
+  // averaged over the same 0.5 m on the wall in both), the terrestrial one with another response.
+  const std::pair<std::string, Eigen::Vector3d> views[] = {{"images/aerial.png", {0, -20, 2}},
+                                                           {"images/mms.png", {0, 0, 2}}};
+  for (const auto& [file, centre] : views) {
+    const bool aerial = file == "images/aerial.png";
+    model.views.push_back({.file = file,
+                           .sensor = aerial ? "a" : "m",
+                           .platform = aerial ? api::Platform::kAerial : api::Platform::kMms,
+                           .time = std::nullopt,
+                           .intrinsics = k,
+                           .pose = LookAlong(centre, {0, 1, 0}),
+                           .observations = {}});
+    api::Image image;
+    image.file = file;
+    image.sensor = aerial ? "a" : "m";
+    block.images.push_back(image);
+    // A coarse pattern (periods of 6-16 m): the colour varies little within the 0.5 m footprint
+    // and the pixel the two views sample it at.
+    const cv::Mat wall = RenderWall(k, model.views.back().pose, 4);
+    ASSERT_TRUE(cv::imwrite((dir / file).string(), aerial ? wall : CampaignResponse(wall)));
+  }
+  // Tie points on the wall both views observe: the cross-platform links.
+  for (double x = -6; x <= 6; x += 0.25) {
+    for (double z = -1; z <= 5; z += 0.25) {
+      const Eigen::Vector3d p(x, 10, z);
+      std::vector<int> seen_by;
+      for (int v = 0; v < 2; ++v) {
+        std::optional<Eigen::Vector2d> px = sfm::ProjectWorldPoint(k, model.views[v].pose, p);
+        if (!px || px->x() < 8 || px->y() < 8 || px->x() >= k.width - 8 || px->y() >= k.height - 8) {
+          continue;
+        }
+        model.views[v].observations.emplace_back(*px, static_cast<int>(model.points.size()));
+        seen_by.push_back(v);
+      }
+      model.points.push_back({.xyz = p, .views = seen_by});
+    }
+  }
+  EqualizeOptions options;
+  RecordingProgress progress;
+  std::map<std::string, ColourLut> luts;
+  absl::StatusOr<EqualizeSummary> summary = RunEqualize(options, block, dir, model, &luts, progress);
+  ASSERT_TRUE(summary.ok()) << summary.status();
+  EXPECT_EQ(summary->source_used, "links");
+  EXPECT_GT(summary->link_points, 200);
+  EXPECT_GT(summary->evaluation_points, 100);
+  EXPECT_GT(summary->delta_e76_before, 5);
+  EXPECT_GT(summary->delta_e76_reduction, 0.8) << summary->delta_e76_before << " → "
+                                               << summary->delta_e76_after;
+  // The table of the terrestrial image inverts its response where the wall has colours.
+  ASSERT_EQ(luts.count("images/mms.png"), 1u);
+  const cv::Mat one(1, 1, CV_8UC3, cv::Scalar(128, 128, 128));
+  const cv::Vec3b responded = CampaignResponse(one).at<cv::Vec3b>(0, 0);
+  for (int ch = 0; ch < 3; ++ch) {
+    EXPECT_NEAR(luts["images/mms.png"].at<cv::Vec3b>(0, responded[ch])[ch], 128, 6) << ch;
+  }
+  // Too few links for a table: the projection test instead, and it says so.
+  options.min_link_points = summary->link_points + 1;
+  absl::StatusOr<EqualizeSummary> fallback = RunEqualize(options, block, dir, model, &luts, progress);
+  ASSERT_TRUE(fallback.ok()) << fallback.status();
+  EXPECT_EQ(fallback->source_used, "surface_points");
+  EXPECT_EQ(fallback->link_points, summary->link_points);
 }
 
 TEST(Luts, RoundTrip) {

@@ -91,6 +91,8 @@ absl::StatusOr<nlohmann::json> RunEqualizeStage(const core::StageContext& contex
   absl::Status read = JobOptionsReader(context.task.options, "equalize")
                           .Read("enabled", &options.enabled)
                           .Read("source", &options.source)
+                          .Read("min_link_points", &options.min_link_points)
+                          .Read("min_link_track_length", &options.min_link_track_length)
                           .Read("scope", &options.scope)
                           .Read("sample_step_px", &options.sample_step_px)
                           .Read("footprint_m", &options.footprint_m)
