@@ -24,10 +24,12 @@ if(TARGET citymesh_texture)
          CLI11::CLI11 opencv_core opencv_imgproc opencv_imgcodecs)
   target_include_directories(citymesh-texture-score SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 endif()
-if(TARGET citymesh_preprocess)
+if(TARGET citymesh_preprocess AND TARGET citymesh_texture)
   citymesh_require_opencv()
+  # Observability of the true façades: Embree rays against truth/mesh.ply (texture::Visibility).
   add_citymesh_executable(citymesh-preprocess-score
     SOURCES preprocess_score.cc
-    DEPS nlohmann_json::nlohmann_json CLI11::CLI11 Eigen3::Eigen opencv_core opencv_imgcodecs)
+    DEPS citymesh_texture citymesh_dense_cloud nlohmann_json::nlohmann_json CLI11::CLI11
+         Eigen3::Eigen opencv_core opencv_imgcodecs)
   target_include_directories(citymesh-preprocess-score SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 endif()

@@ -55,7 +55,7 @@ worse = {r: round(rw[r] / ro[r] - 1, 3) for r in ("facade", "alley") if r in rw 
 kept = select["kept_fraction"]
 print(json.dumps({
     "bench": "preprocess/tiny",
-    "planes": {k: planes[k] for k in ("true_planes", "observable_planes", "detected_facades", "found",
+    "planes": {k: planes[k] for k in ("true_planes", "centre_in_view_planes", "observable_planes", "detected_facades", "found",
                                       "found_fraction", "normal_error_mean_deg", "normal_error_max_deg")},
     "planes_goal_met": planes["found_fraction"] >= 0.9 and planes["normal_error_max_deg"] <= 5,
     "selection": {"images_kept": select["images_kept"], "images_rejected": select["images_rejected"],

@@ -3,9 +3,13 @@
 //   planes  select/selection.json against truth/planes.json: a true façade is found when a
 //           detected façade has its normal within --max-angle-deg, its centre within
 //           --max-offset-m of the true plane, and its rectangle overlaps at least --min-overlap
-//           of the true rectangle. Only true planes some aerial image sees (true poses: the
-//           centre projects inside the image, the camera on the plane's outer side, at most 80°
-//           off its normal) count; the others cannot be in the aerial cloud.
+//           of the true rectangle. Only observable true planes count: at least two aerial images
+//           from different stations (true poses) each see --min-visible of the façade's 1 m
+//           grid points (inside the image, the camera on the plane's outer side at most 80° off
+//           its normal, no face of truth/mesh.ply in between: Embree rays). A façade fewer
+//           than two stations see cannot be triangulated into any aerial cloud; a façade whose
+//           centre merely projects into one image (this tool's count before, printed as
+//           `centre_in_view_planes`) may be hidden behind the building across the street.
 //   moving  mask/<image>.png (0 = masked) minus the platform mask, against
 //           truth/moving/<platform>/<image>.png (255 = moving): pixel recall and precision per
 //           platform over every MMS and backpack image of the block.
@@ -21,6 +25,9 @@
 #include <opencv2/imgcodecs.hpp>
 #include <string>
 #include <vector>
+
+#include "worker/dense/cloud/cloud.h"
+#include "worker/texture/visibility.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -45,7 +52,7 @@ Rect MakeRect(const Eigen::Vector3d& n, double d, const std::vector<Eigen::Vecto
 }
 
 int Planes(const fs::path& selection_file, const fs::path& block_dir, double max_angle_deg,
-           double max_offset_m, double min_overlap) {
+           double max_offset_m, double min_overlap, double min_visible) {
   const json sel = json::parse(std::ifstream(selection_file));
   const json truth = json::parse(std::ifstream(block_dir / "truth" / "planes.json"));
   const json cams = json::parse(std::ifstream(block_dir / "truth" / "cameras.json"));
@@ -61,7 +68,14 @@ int Planes(const fs::path& selection_file, const fs::path& block_dir, double max
     for (const json& c : p.at("corners")) d.corners.push_back(V(c) + origin);
     dets.push_back(d);
   }
-  int observable = 0, found = 0, total = 0;
+  // The true surface in a frame near the block (Embree works in float).
+  absl::StatusOr<citymesh::dense::TriangleMesh> mesh =
+      citymesh::dense::ReadMeshPly(block_dir / "truth" / "mesh.ply");
+  if (!mesh.ok()) throw std::runtime_error(std::string(mesh.status().message()));
+  const Eigen::Vector3d shift = mesh->vertices.empty() ? Eigen::Vector3d::Zero() : mesh->vertices[0];
+  for (Eigen::Vector3d& v : mesh->vertices) v -= shift;
+  const citymesh::texture::Visibility visibility(*mesh);
+  int observable = 0, centre_in_view = 0, found = 0, total = 0;
   double angle_sum = 0, angle_max = 0;
   json missed = json::array();
   for (const json& t : truth.at("planes")) {
@@ -72,26 +86,44 @@ int Planes(const fs::path& selection_file, const fs::path& block_dir, double max
     for (const json& c : t.at("corners")) corners.push_back(V(c));
     Eigen::Vector3d centre = Eigen::Vector3d::Zero();
     for (const Eigen::Vector3d& c : corners) centre += c / corners.size();
-    int seen = 0;
+    int seen = 0;  // images the centre projects into (the old measure)
+    // Grid points on the façade, 1 m apart, 0.25 m inside its edges.
+    Eigen::Vector3d u = Eigen::Vector3d::UnitZ().cross(n).normalized();
+    const Eigen::Vector3d v = n.cross(u).normalized();
+    const Rect tr = MakeRect(n, d, corners, u, v);
+    std::vector<Eigen::Vector3d> grid;
+    for (double a = tr.u0 + 0.25; a <= tr.u1 - 0.25; a += 1.0) {
+      for (double b = tr.v0 + 0.25; b <= tr.v1 - 0.25; b += 1.0) grid.push_back(a * u + b * v + d * n);
+    }
+    std::vector<Eigen::Vector3d> stations;  // centres of the images that see enough of it
     for (const json& im : cams.at("images")) {
       const json& s = sensors.at(im.at("sensor"));
       if (s.at("platform") != "aerial") continue;
       const Eigen::Vector3d c = V(im.at("center"));
       Eigen::Matrix3d r;
       for (int i = 0; i < 3; ++i) r.row(i) = V(im.at("world_from_cam").at(i)).transpose();
-      const Eigen::Vector3d to_cam = c - centre;
-      if (n.dot(to_cam.normalized()) < std::cos(80 * M_PI / 180)) continue;
-      const Eigen::Vector3d x = r.transpose() * (centre - c);
-      if (x.z() <= 0) continue;
-      const double px = s.at("fx").get<double>() * x.x() / x.z() + s.at("cx").get<double>();
-      const double py = s.at("fy").get<double>() * x.y() / x.z() + s.at("cy").get<double>();
-      if (px >= 0 && py >= 0 && px < s.at("width").get<double>() && py < s.at("height").get<double>()) ++seen;
+      auto project = [&](const Eigen::Vector3d& p) {
+        const Eigen::Vector3d x = r.transpose() * (p - c);
+        if (x.z() <= 0) return false;
+        const double px = s.at("fx").get<double>() * x.x() / x.z() + s.at("cx").get<double>();
+        const double py = s.at("fy").get<double>() * x.y() / x.z() + s.at("cy").get<double>();
+        return px >= 0 && py >= 0 && px < s.at("width").get<double>() && py < s.at("height").get<double>();
+      };
+      if (n.dot((c - centre).normalized()) < std::cos(80 * M_PI / 180)) continue;
+      if (project(centre)) ++seen;
+      int visible = 0;
+      for (const Eigen::Vector3d& g : grid) {
+        if (project(g) && visibility.Visible(c - shift, g + 0.05 * n - shift)) ++visible;
+      }
+      if (!grid.empty() && visible >= min_visible * grid.size()) {
+        bool new_station = true;
+        for (const Eigen::Vector3d& other : stations) new_station &= (other - c).norm() > 1.0;
+        if (new_station) stations.push_back(c);
+      }
     }
-    if (seen == 0) continue;
+    if (seen > 0) ++centre_in_view;
+    if (stations.size() < 2) continue;
     ++observable;
-    Eigen::Vector3d u = Eigen::Vector3d::UnitZ().cross(n).normalized();
-    const Eigen::Vector3d v = n.cross(u).normalized();
-    const Rect tr = MakeRect(n, d, corners, u, v);
     double best_angle = 1e9;
     for (const Det& det : dets) {
       const double angle = std::acos(std::clamp(det.n.dot(n), -1.0, 1.0)) * 180 / M_PI;
@@ -107,11 +139,16 @@ int Planes(const fs::path& selection_file, const fs::path& block_dir, double max
       angle_sum += best_angle;
       angle_max = std::max(angle_max, best_angle);
     } else {
-      missed.push_back({{"building", t.at("building")}, {"normal", t.at("normal")}, {"aerial_views", seen}});
+      missed.push_back({{"building", t.at("building")},
+                        {"normal", t.at("normal")},
+                        {"aerial_views", seen},
+                        {"aerial_stations", stations.size()}});
     }
   }
   std::cout << json({{"true_planes", total},
+                     {"centre_in_view_planes", centre_in_view},
                      {"observable_planes", observable},
+                     {"min_visible", min_visible},
                      {"detected_facades", dets.size()},
                      {"found", found},
                      {"found_fraction", observable ? double(found) / observable : 0},
@@ -172,19 +209,21 @@ int main(int argc, char** argv) {
   CLI::App app{"Scores select/mask outputs against the simulator's truth"};
   app.require_subcommand(1);
   fs::path selection, block, masks;
-  double max_angle = 5, max_offset = 0.5, min_overlap = 0.3;
+  double max_angle = 5, max_offset = 0.5, min_overlap = 0.3, min_visible = 0.3;
   CLI::App* planes = app.add_subcommand("planes", "found true façade planes");
   planes->add_option("--selection", selection, "RUN/select/selection.json (RUN/sfm/origin.json beside)")->required();
   planes->add_option("--block", block, "the simulated block folder")->required();
   planes->add_option("--max-angle-deg", max_angle);
   planes->add_option("--max-offset-m", max_offset);
   planes->add_option("--min-overlap", min_overlap);
+  planes->add_option("--min-visible", min_visible,
+                     "share of a façade an aerial image must see (of two stations) to count");
   CLI::App* moving = app.add_subcommand("moving", "moving-object masks against the true ones");
   moving->add_option("--masks", masks, "RUN/mask")->required();
   moving->add_option("--block", block, "the simulated block folder")->required();
   CLI11_PARSE(app, argc, argv);
   try {
-    if (*planes) return Planes(selection, block, max_angle, max_offset, min_overlap);
+    if (*planes) return Planes(selection, block, max_angle, max_offset, min_overlap, min_visible);
     return Moving(masks, block);
   } catch (const std::exception& e) {
     std::cerr << "error: " << e.what() << "\n";

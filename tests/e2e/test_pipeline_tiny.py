@@ -69,7 +69,7 @@ class PipelineTinyTest(unittest.TestCase):
     def test_job_succeeds_with_the_colmap_model_cloud_and_mesh(self):
         self.assertEqual(self.returncode, 0, self.log[-4000:])
         for name in ("cameras.txt", "images.txt", "points3D.txt", "origin.json",
-                     "image_sigma.json"):
+                     "image_sigma.json", "aerial_surface.ply"):
             self.assertTrue(os.path.exists(os.path.join(self.out, "sfm", name)), name)
         for name in ("dense.ply", "fuse.json", "mesh.ply", "mesh_lod1.ply", "mesh.json",
                      "model.glb", "model.obj", "tiles/tileset.json", "export.json"):
@@ -146,6 +146,18 @@ class PipelineTinyTest(unittest.TestCase):
         self.assertGreaterEqual(cross["linked_images"], 6, cross["linked_images"])
         self.assertGreater(self.summary["cross_links"], 400, self.summary["cross_links"])
 
+    def test_equalize_tables_from_the_links(self):
+        # The colour pairs are the tie points that link the platforms; the held-out ΔE76 fell by
+        # 68 % on tiny7b (12.9 → 4.1) where the projection-based pairs gave 5 %.
+        self.assertEqual(self.returncode, 0, self.log[-4000:])
+        with open(os.path.join(self.out, "equalize.json")) as f:
+            equalize = json.load(f)
+        print(json.dumps({k: equalize[k] for k in ("source_used", "link_points",
+                                                   "evaluation_points", "delta_e76_before",
+                                                   "delta_e76_after", "delta_e76_reduction")}))
+        self.assertEqual(equalize["source_used"], "links", equalize)
+        self.assertGreater(equalize["evaluation_points"], 100, equalize)
+        self.assertGreater(equalize["delta_e76_reduction"], 0.55, equalize)
 
     def test_glb_passes_the_khronos_validator(self):
         modules = os.path.join(os.environ["CITYMESH_SOURCE_DIR"], "tools", "node_modules")

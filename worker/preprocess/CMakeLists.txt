@@ -6,7 +6,7 @@ if(TARGET citymesh_dense_stereo)
   citymesh_require_opencv()
   add_citymesh_library(citymesh_preprocess
     SOURCES model.cc planes.cc select.cc equalize.cc mask.cc
-    DEPS citymesh_dense_stereo citymesh_sfm_model citymesh_sfm_adjust citymesh_api
+    DEPS citymesh_dense_stereo citymesh_dense_cloud citymesh_sfm_model citymesh_sfm_adjust citymesh_api
          citymesh_worker_core absl::status absl::statusor nlohmann_json::nlohmann_json
          Eigen3::Eigen opencv_core
     PRIVATE_DEPS pcl_sample_consensus pcl_segmentation pcl_common opencv_imgproc

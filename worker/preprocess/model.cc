@@ -2,6 +2,7 @@
 #include <map>
 
 #include "absl/strings/str_cat.h"
+#include "worker/dense/cloud/ply.h"
 #include "worker/dense/stereo/dense.h"
 #include "worker/preprocess/preprocess.h"
 #include "worker/sfm/adjust/colmap_model.h"
@@ -47,6 +48,24 @@ absl::StatusOr<Model> ReadModel(const api::Block& block, const std::filesystem::
       model.points[it->second].views.push_back(v);
     }
     model.views.push_back(std::move(view));
+  }
+  // The dense aerial surface, when the sfm stage computed one (older results have none).
+  const std::filesystem::path surface_file = model_dir / "aerial_surface.ply";
+  std::error_code ec;
+  if (std::filesystem::exists(surface_file, ec)) {
+    absl::StatusOr<dense::PlyTable> ply = dense::ReadPly(surface_file);
+    if (!ply.ok()) return ply.status();
+    for (const char* name : {"x", "y", "z", "nx", "ny", "nz"}) {
+      if (!ply->Has(name)) {
+        return absl::InvalidArgumentError(
+            absl::StrCat(surface_file.string(), ": no vertex property ", name));
+      }
+    }
+    const auto& v = ply->vertex;
+    for (size_t i = 0; i < ply->num_vertices; ++i) {
+      model.aerial_surface.push_back({v.at("x")[i], v.at("y")[i], v.at("z")[i]});
+      model.aerial_surface_toward.push_back({v.at("nx")[i], v.at("ny")[i], v.at("nz")[i]});
+    }
   }
   return model;
 }

@@ -62,10 +62,14 @@ struct ModelPoint {
 struct Model {
   std::vector<ModelView> views;
   std::vector<ModelPoint> points;
+  // The sfm stage's dense aerial surface (sfm/aerial_surface.ply; empty when absent): points
+  // and per point the unit direction to the cameras that measured it.
+  std::vector<Eigen::Vector3d> aerial_surface, aerial_surface_toward;
 };
 
-// Reads model_dir (cameras.txt, images.txt, points3D.txt) and joins it with the block (sensor,
-// platform, time). InvalidArgument naming the image when it is not in the block.
+// Reads model_dir (cameras.txt, images.txt, points3D.txt, and aerial_surface.ply when present)
+// and joins it with the block (sensor, platform, time). InvalidArgument naming the image when it
+// is not in the block, or the file when aerial_surface.ply is malformed.
 absl::StatusOr<Model> ReadModel(const api::Block& block, const std::filesystem::path& model_dir);
 
 // ---------------------------------------------------------------------------------------------
@@ -79,10 +83,13 @@ struct PlaneOptions {
   // this many resampled points; extraction stops at the first RANSAC model with fewer inliers.
   int min_points = 20;
   double connect_cell_m = 2.0;
-  int max_planes = 100;
+  int max_planes = 200;  // per kind (façades; roofs and ground)
   // A plane whose normal is within this of horizontal is a façade, within this of vertical a
   // roof (or ground); other planes (slanted fits across structures) are dropped.
   double axis_tolerance_deg = 10.0;
+  // A resampled point is a façade candidate when its local normal (PCA of its 3×3×3 cells) is
+  // within this of horizontal, a roof / ground candidate within this of vertical.
+  double normal_split_deg = 30.0;
   absl::Status Check() const;
 };
 
@@ -106,9 +113,10 @@ std::vector<Plane> FindPlanes(const PlaneOptions& options,
 // select: images
 
 struct SelectOptions {
-  // false: every image is kept (the ablation). Off by default for now: on tiny7 the sparse
-  // aerial cloud holds few façade points (9 % of the true façades found) and the e2e run with
-  // selection on lost every backpack depth map; see issue 7's report.
+  // false: every image is kept (the ablation). Off by default for now: the e2e run with
+  // selection on lost every backpack depth map (session 5, when the sparse cloud found 9 % of
+  // the façades; with the dense aerial surface 67 % of those two aerial stations see on tiny7b),
+  // and the selection ablation on small has not been measured; see issue 7.
   bool enabled = false;
   PlaneOptions planes;
   // Aerial: ≥ min_corners_inside of the 4 corners inside the image; unoccluded: at least
@@ -147,7 +155,7 @@ struct ImageSelection {
 
 struct SelectSummary {
   bool enabled = true;
-  int aerial_points = 0, resampled_points = 0;
+  int aerial_points = 0, aerial_surface_points = 0, resampled_points = 0;
   std::vector<Plane> planes;
   std::vector<std::vector<std::string>> kept_per_plane;
   std::vector<ImageSelection> images;

@@ -94,6 +94,33 @@ TEST(FindPlanes, FindsTheFourFacadesAndTheRoofOfABox) {
   EXPECT_EQ(roofs, 1);
 }
 
+TEST(FindPlanes, FindsTheFacadesBesideAGroundThatOutnumbersThem) {
+  // The box on 100 m × 100 m of ground, 0.5 m grid (40,000 points against ~5,000 on the walls),
+  // with room for only four planes of a kind: one RANSAC over everything spent its planes on the
+  // ground and the roof first.
+  std::vector<Eigen::Vector3d> points, toward;
+  BoxCloud(&points, &toward);
+  for (double x = -40; x < 60; x += 0.5) {
+    for (double y = -35; y < 65; y += 0.5) {
+      if (x > 0 && x < 20 && y > 0 && y < 30) continue;  // under the box
+      points.push_back({x, y, 0.02 * std::sin(x + y)});
+      toward.push_back(Eigen::Vector3d::UnitZ());
+    }
+  }
+  PlaneOptions options;
+  options.max_planes = 4;
+  const std::vector<Plane> planes = FindPlanes(options, points, toward);
+  int facades = 0, ground = 0, roofs = 0;
+  for (const Plane& p : planes) {
+    facades += p.facade;
+    ground += !p.facade && std::abs(p.d) < 0.2;
+    roofs += !p.facade && std::abs(p.d - 11) < 0.2;
+  }
+  EXPECT_EQ(facades, 4);
+  EXPECT_EQ(ground, 1);
+  EXPECT_EQ(roofs, 1);
+}
+
 TEST(RunSelect, AppliesTheCriteriaInOrder) {
   std::vector<Eigen::Vector3d> points, toward;
   BoxCloud(&points, &toward);

@@ -146,6 +146,13 @@ absl::StatusOr<SelectSummary> RunSelect(const SelectOptions& options, const Mode
     }
   }
   summary.aerial_points = static_cast<int>(aerial.size());
+  // The dense aerial surface, where the sfm stage kept one: the sparse tie points hold few façade
+  // points (on tiny7b 7 façades among 38 planes; the obliques see most façades from one or two
+  // stations, at 74-196 m), the dense one every wall two stations see.
+  aerial.insert(aerial.end(), model.aerial_surface.begin(), model.aerial_surface.end());
+  toward.insert(toward.end(), model.aerial_surface_toward.begin(),
+                model.aerial_surface_toward.end());
+  summary.aerial_surface_points = static_cast<int>(model.aerial_surface.size());
   progress.Report(0.05, "finding planes");
   std::vector<Eigen::Vector3d> cloud;
   summary.planes = FindPlanes(options.planes, aerial, toward, &cloud);
@@ -227,6 +234,7 @@ nlohmann::json SelectSummary::ToJson(const Eigen::Vector3d& origin) const {
   return {{"enabled", enabled},
           {"frame", "local (sfm/origin.json)"},
           {"aerial_points", aerial_points},
+          {"aerial_surface_points", aerial_surface_points},
           {"resampled_points", resampled_points},
           {"planes_found", planes.size()},
           {"images_kept", images_kept},

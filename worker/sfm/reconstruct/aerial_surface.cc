@@ -2,12 +2,15 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <map>
 #include <memory>
 #include <opencv2/core.hpp>
 #include <optional>
+#include <tuple>
 
 #include "absl/strings/str_cat.h"
+#include "worker/dense/cloud/ply.h"
 #include "worker/dense/stereo/dense.h"
 #include "worker/dense/stereo/rectify.h"
 #include "worker/dense/stereo/sgm.h"
@@ -24,6 +27,7 @@ absl::Status AerialSurfaceOptions::Check() const {
   if (min_shared_points < 5) return bad("min_shared_points", "must be >= 5");
   if (!(grid_scale > 0.05 && grid_scale <= 1)) return bad("grid_scale", "must be in (0.05, 1]");
   if (stride_px < 1) return bad("stride_px", "must be >= 1");
+  if (!(export_spacing_m > 0)) return bad("export_spacing_m", "must be > 0");
   return absl::OkStatus();
 }
 
@@ -35,13 +39,13 @@ nlohmann::json AerialSurfaceSummary::ToJson() const {
           {"seconds", seconds}};
 }
 
-std::vector<Eigen::Vector3d> DenseAerialSurface(const AerialSurfaceOptions& options,
-                                                const api::Block& block,
-                                                const std::filesystem::path& dataset_dir,
-                                                const Reconstruction& rec,
-                                                const std::vector<bool>& subset,
-                                                const std::vector<Point3D>& points,
-                                                AerialSurfaceSummary& summary, Progress& progress) {
+std::vector<Eigen::Vector3d> DenseAerialSurface(
+    const AerialSurfaceOptions& options, const api::Block& block,
+    const std::filesystem::path& dataset_dir, const Reconstruction& rec,
+    const std::vector<bool>& subset, const std::vector<Point3D>& points,
+    AerialSurfaceSummary& summary, Progress& progress,
+    std::vector<Eigen::Vector3d>* toward_camera) {
+  if (toward_camera != nullptr) toward_camera->clear();
   const auto start = std::chrono::steady_clock::now();
   std::vector<Eigen::Vector3d> out;
   if (options.max_neighbors == 0) return out;
@@ -139,6 +143,9 @@ std::vector<Eigen::Vector3d> DenseAerialSurface(const AerialSurfaceOptions& opti
           const Eigen::Vector3d cam(((x + 0.5) - grid.cx) / grid.fx * z,
                                     ((y + 0.5) - grid.cy) / grid.fy * z, z);
           out.push_back(pose.center + pose.world_from_cam * cam);
+          if (toward_camera != nullptr) {
+            toward_camera->push_back((pose.center - out.back()).normalized());
+          }
         }
       }
     }
@@ -149,6 +156,46 @@ std::vector<Eigen::Vector3d> DenseAerialSurface(const AerialSurfaceOptions& opti
   progress.Report(1.0, absl::StrCat("dense aerial surface: ", out.size(), " points from ",
                                     summary.pairs, " pairs"));
   return out;
+}
+
+absl::Status WriteAerialSurface(const std::filesystem::path& file,
+                                const std::vector<Eigen::Vector3d>& points,
+                                const std::vector<Eigen::Vector3d>& toward_camera,
+                                double spacing_m) {
+  if (toward_camera.size() != points.size()) {
+    return absl::InvalidArgumentError("WriteAerialSurface: one direction per point expected");
+  }
+  struct Cell {
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero(), dir = Eigen::Vector3d::Zero();
+    int n = 0;
+  };
+  std::map<std::tuple<int64_t, int64_t, int64_t>, Cell> cells;
+  for (size_t i = 0; i < points.size(); ++i) {
+    const Eigen::Vector3d& p = points[i];
+    Cell& c = cells[{static_cast<int64_t>(std::floor(p.x() / spacing_m)),
+                     static_cast<int64_t>(std::floor(p.y() / spacing_m)),
+                     static_cast<int64_t>(std::floor(p.z() / spacing_m))}];
+    c.sum += p;
+    c.dir += toward_camera[i];
+    ++c.n;
+  }
+  std::vector<dense::PlyColumn> columns;
+  for (const char* name : {"x", "y", "z", "nx", "ny", "nz"}) {
+    columns.push_back({.name = name, .type = dense::PlyType::kFloat32, .values = {}});
+    columns.back().values.reserve(cells.size());
+  }
+  for (const auto& [key, c] : cells) {
+    const Eigen::Vector3d p = c.sum / c.n;
+    const Eigen::Vector3d d =
+        c.dir.norm() > 0 ? Eigen::Vector3d(c.dir.normalized()) : Eigen::Vector3d::Zero();
+    for (int k = 0; k < 3; ++k) {
+      columns[k].values.push_back(p[k]);
+      columns[3 + k].values.push_back(d[k]);
+    }
+  }
+  return dense::WritePly(file, columns, {},
+                         {"citymesh dense aerial surface (sfm), local frame (sfm/origin.json); "
+                          "nx ny nz: unit direction to the measuring cameras"});
 }
 
 }  // namespace citymesh::sfm

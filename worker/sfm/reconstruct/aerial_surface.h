@@ -32,6 +32,8 @@ struct AerialSurfaceOptions {
   // Depth grid size relative to the image, and every n-th grid pixel kept as a point.
   double grid_scale = 0.5;
   int stride_px = 2;
+  // Cell of the thinned copy written as sfm/aerial_surface.ply.
+  double export_spacing_m = 0.5;
   absl::Status Check() const;  // names the field and the rule it breaks
 };
 
@@ -46,12 +48,20 @@ struct AerialSurfaceSummary {
 
 // Dense points (local frame) from the registered images of `subset` (the aerial block) and the
 // tie points `points` of that block. An image that cannot be read is skipped like a pair.
-std::vector<Eigen::Vector3d> DenseAerialSurface(const AerialSurfaceOptions& options,
-                                                const api::Block& block,
-                                                const std::filesystem::path& dataset_dir,
-                                                const Reconstruction& rec,
-                                                const std::vector<bool>& subset,
-                                                const std::vector<Point3D>& points,
-                                                AerialSurfaceSummary& summary, Progress& progress);
+// toward_camera, when given, receives per point the unit direction to the image that measured it.
+std::vector<Eigen::Vector3d> DenseAerialSurface(
+    const AerialSurfaceOptions& options, const api::Block& block,
+    const std::filesystem::path& dataset_dir, const Reconstruction& rec,
+    const std::vector<bool>& subset, const std::vector<Point3D>& points,
+    AerialSurfaceSummary& summary, Progress& progress,
+    std::vector<Eigen::Vector3d>* toward_camera = nullptr);
+
+// sfm/aerial_surface.ply: the dense aerial surface thinned to one point per cell of spacing_m
+// (mean position), with the mean direction to the measuring cameras as nx ny nz; local frame.
+// The select stage finds façade planes on it (the sparse tie points are mostly roofs).
+absl::Status WriteAerialSurface(const std::filesystem::path& file,
+                                const std::vector<Eigen::Vector3d>& points,
+                                const std::vector<Eigen::Vector3d>& toward_camera,
+                                double spacing_m);
 
 }  // namespace citymesh::sfm

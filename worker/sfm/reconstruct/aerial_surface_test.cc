@@ -7,6 +7,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "worker/core/progress.h"
+#include "worker/dense/cloud/ply.h"
 #include "worker/dense/stereo/test_scene.h"
 
 namespace citymesh::sfm {
@@ -105,6 +106,39 @@ TEST_F(AerialSurfaceTest, PointsLieOnTheSurface) {
   std::sort(off.begin(), off.end());
   EXPECT_LT(off[off.size() / 2], 0.05);       // 1 GSD at 10 m is 3.3 cm
   EXPECT_LT(off[off.size() * 9 / 10], 0.25);  // SGM's outliers are few
+}
+
+TEST_F(AerialSurfaceTest, TheFileKeepsOnePointPerCellWithItsCameraDirection) {
+  AerialSurfaceOptions options;
+  options.min_baseline_m = 1.0;
+  options.max_neighbors = 1;
+  AerialSurfaceSummary summary;
+  RecordingProgress progress;
+  std::vector<Eigen::Vector3d> toward;
+  const std::vector<Eigen::Vector3d> surface =
+      DenseAerialSurface(options, block_, dir_, rec_, all_, points_, summary, progress, &toward);
+  ASSERT_EQ(toward.size(), surface.size());
+  ASSERT_GT(surface.size(), 1000u);
+  for (size_t i = 0; i < surface.size(); i += 97) {
+    EXPECT_NEAR(toward[i].norm(), 1.0, 1e-9);
+    EXPECT_LT(toward[i].z(), -0.5) << "the cameras look along +z at the wall";
+  }
+  const fs::path file = dir_ / "aerial_surface.ply";
+  ASSERT_TRUE(WriteAerialSurface(file, surface, toward, 0.25).ok());
+  absl::StatusOr<dense::PlyTable> ply = dense::ReadPly(file);
+  ASSERT_TRUE(ply.ok()) << ply.status();
+  // Thinned (the wall seen is about 4 m × 3 m: ~200 cells of 0.25 m), still on the wall.
+  EXPECT_LT(ply->num_vertices, surface.size() / 4);
+  EXPECT_GT(ply->num_vertices, 50u);
+  std::vector<double> off;
+  for (size_t i = 0; i < ply->num_vertices; ++i) {
+    off.push_back(OffWall({ply->vertex.at("x")[i], ply->vertex.at("y")[i], ply->vertex.at("z")[i]}));
+    EXPECT_NEAR(Eigen::Vector3d(ply->vertex.at("nx")[i], ply->vertex.at("ny")[i],
+                                ply->vertex.at("nz")[i]).norm(), 1.0, 1e-5);
+  }
+  std::sort(off.begin(), off.end());
+  EXPECT_LT(off[off.size() / 2], 0.05);
+  EXPECT_FALSE(WriteAerialSurface(file, surface, {}, 0.25).ok()) << "one direction per point";
 }
 
 TEST_F(AerialSurfaceTest, NoPairWithoutABaseline) {

@@ -692,9 +692,20 @@ absl::StatusOr<SfmSummary> RunSfm(const SfmOptions& options, const SfmInputs& in
     {
       SubProgress surface_progress(cross_progress, 0.0, 0.3);
       AerialSurfaceSummary surface;
+      std::vector<Eigen::Vector3d> toward_camera;
       std::vector<Eigen::Vector3d> dense_points =
           DenseAerialSurface(options.aerial_surface, block, inputs.dataset_dir, rec, aerial,
-                             aerial_points, surface, surface_progress);
+                             aerial_points, surface, surface_progress, &toward_camera);
+      // Kept for the select stage's façade planes. The aerial block moves by millimetres in
+      // the joint adjustment; the planes are fitted on a 1 m resampling of this.
+      if (!dense_points.empty()) {
+        if (absl::Status s = WriteAerialSurface(inputs.output_dir / "sfm" / "aerial_surface.ply",
+                                                dense_points, toward_camera,
+                                                options.aerial_surface.export_spacing_m);
+            !s.ok()) {
+          return s;
+        }
+      }
       cross_inputs.aerial_points.insert(cross_inputs.aerial_points.end(), dense_points.begin(),
                                         dense_points.end());
       summary.aerial_surface = surface.ToJson();
