@@ -211,11 +211,26 @@ absl::StatusOr<EqualizeSummary> RunEqualize(const EqualizeOptions& options, cons
       status[v] = absl::InvalidArgumentError(absl::StrCat(view.file, ": cannot read"));
       return;
     }
+    absl::StatusOr<cv::Mat> mask =
+        dense::ReadMask(block, *image, dataset_dir, pixels.size(), pixels.size());
+    if (!mask.ok()) {
+      status[v] = mask.status();
+      return;
+    }
     // Mean over a footprint of the same size on the surface in every view (aerial pixels are
     // ~10× larger than terrestrial ones: a single pixel of brick is mortar in one, brick in the
-    // other) and larger than the pose disagreement between the two blocks.
-    cv::Mat integral;
-    cv::integral(pixels, integral, CV_64F);
+    // other) and larger than the pose disagreement between the two blocks, over the unmasked
+    // pixels only: the footprint of a link on the road beside the MMS car's bonnet (radius up
+    // to 25 px) took the white bonnet into the road's colour, and those were most of small7's
+    // worst MMS pairs.
+    cv::Mat usable(pixels.size(), CV_8U, cv::Scalar(1));
+    if (!mask->empty()) usable = *mask == 255;
+    usable &= cv::Scalar(1);
+    cv::Mat masked_pixels;
+    pixels.copyTo(masked_pixels, usable);
+    cv::Mat integral, usable_integral;
+    cv::integral(masked_pixels, integral, CV_64F);
+    cv::integral(usable, usable_integral, CV_64F);
     const double f = 0.5 * (view.intrinsics.fx() + view.intrinsics.fy());
     for (const auto& [xy, p] : seen[v]) {
       if (!covisible[p]) continue;
@@ -229,7 +244,9 @@ absl::StatusOr<EqualizeSummary> RunEqualize(const EqualizeOptions& options, cons
       if (c1 <= c0 || r1 <= r0) continue;
       const cv::Vec3d sum = integral.at<cv::Vec3d>(r1, c1) - integral.at<cv::Vec3d>(r0, c1) -
                             integral.at<cv::Vec3d>(r1, c0) + integral.at<cv::Vec3d>(r0, c0);
-      const double n = double(c1 - c0) * (r1 - r0);
+      const double n = usable_integral.at<double>(r1, c1) - usable_integral.at<double>(r0, c1) -
+                       usable_integral.at<double>(r1, c0) + usable_integral.at<double>(r0, c0);
+      if (n < 0.5 * (c1 - c0) * (r1 - r0)) continue;  // mostly masked
       samples[v].push_back({.point = p,
                             .view = static_cast<int>(v),
                             .bgr = cv::Vec3b(cv::saturate_cast<uint8_t>(sum[0] / n),
@@ -237,12 +254,6 @@ absl::StatusOr<EqualizeSummary> RunEqualize(const EqualizeOptions& options, cons
                                              cv::saturate_cast<uint8_t>(sum[2] / n))});
     }
     if (options.source == "images") {
-      absl::StatusOr<cv::Mat> mask =
-          dense::ReadMask(block, *image, dataset_dir, pixels.size(), pixels.size());
-      if (!mask.ok()) {
-        status[v] = mask.status();
-        return;
-      }
       for (int r = 0; r < pixels.rows; r += options.sample_step_px) {
         for (int c = 0; c < pixels.cols; c += options.sample_step_px) {
           if (!mask->empty() && mask->at<uint8_t>(r, c) != 255) continue;
@@ -329,12 +340,14 @@ absl::StatusOr<EqualizeSummary> RunEqualize(const EqualizeOptions& options, cons
   struct PointDeltaE {
     std::vector<double> before, after;
   };
-  auto delta_e = [&](const std::vector<ColourLut>& tables, auto use) {
+  // `platform`: only that platform's samples (nullopt: every terrestrial one).
+  auto delta_e = [&](const std::vector<ColourLut>& tables, auto use,
+                     std::optional<api::Platform> platform = std::nullopt) {
     const size_t np = model.points.size();
     std::vector<cv::Vec3f> raw(np, cv::Vec3f(0, 0, 0)), mapped(np, cv::Vec3f(0, 0, 0));
     std::vector<int> n(np, 0);
     for (size_t v = 0; v < nv; ++v) {
-      if (!terrestrial(v)) continue;
+      if (!terrestrial(v) || (platform && model.views[v].platform != *platform)) continue;
       for (const Sample& s : samples[v]) {
         if (!use(s.point)) continue;
         const cv::Vec3b m(tables[v].at<cv::Vec3b>(0, s.bgr[0])[0],
@@ -372,23 +385,39 @@ absl::StatusOr<EqualizeSummary> RunEqualize(const EqualizeOptions& options, cons
   };
   // The held-out figure: tables from even points, ΔE76 on odd points.
   const std::vector<ColourLut> train = fit_robust([](int p) { return p % 2 == 0; });
-  const PointDeltaE held_out = delta_e(train, [](int p) { return p % 2 == 1; });
-  double before = 0, after = 0;
-  std::vector<double> after_values;
-  for (size_t p = 0; p < model.points.size(); ++p) {
-    if (!std::isfinite(held_out.after[p])) continue;
-    before += held_out.before[p];
-    after += held_out.after[p];
-    after_values.push_back(held_out.after[p]);
-  }
-  const int count = static_cast<int>(after_values.size());
-  summary.evaluation_points = count;
-  if (count > 0) {
-    summary.delta_e76_before = before / count;
-    summary.delta_e76_after = after / count;
-    summary.delta_e76_reduction = before > 0 ? 1 - after / before : 0;
-    std::nth_element(after_values.begin(), after_values.begin() + count / 2, after_values.end());
-    summary.delta_e76_after_median = after_values[count / 2];
+  auto held_out_figure = [&](std::optional<api::Platform> platform) {
+    const PointDeltaE held_out = delta_e(train, [](int p) { return p % 2 == 1; }, platform);
+    DeltaE76Figure figure;
+    double before = 0, after = 0;
+    std::vector<double> after_values;
+    for (size_t p = 0; p < model.points.size(); ++p) {
+      if (!std::isfinite(held_out.after[p])) continue;
+      before += held_out.before[p];
+      after += held_out.after[p];
+      after_values.push_back(held_out.after[p]);
+    }
+    figure.points = static_cast<int>(after_values.size());
+    if (figure.points > 0) {
+      figure.before = before / figure.points;
+      figure.after = after / figure.points;
+      figure.reduction = before > 0 ? 1 - after / before : 0;
+      std::nth_element(after_values.begin(), after_values.begin() + figure.points / 2,
+                       after_values.end());
+      figure.after_median = after_values[figure.points / 2];
+    }
+    return figure;
+  };
+  const DeltaE76Figure overall = held_out_figure(std::nullopt);
+  summary.evaluation_points = overall.points;
+  summary.delta_e76_before = overall.before;
+  summary.delta_e76_after = overall.after;
+  summary.delta_e76_reduction = overall.reduction;
+  summary.delta_e76_after_median = overall.after_median;
+  for (const api::Platform platform : {api::Platform::kMms, api::Platform::kBackpack}) {
+    const DeltaE76Figure figure = held_out_figure(platform);
+    if (figure.points > 0) {
+      summary.delta_e76_by_platform[std::string(api::PlatformName(platform))] = figure;
+    }
   }
   // The tables written: fitted on every tie point.
   const std::vector<ColourLut> all = fit_robust([](int) { return true; });
@@ -401,6 +430,14 @@ absl::StatusOr<EqualizeSummary> RunEqualize(const EqualizeOptions& options, cons
 }
 
 nlohmann::json EqualizeSummary::ToJson() const {
+  nlohmann::json by_platform = nlohmann::json::object();
+  for (const auto& [platform, f] : delta_e76_by_platform) {
+    by_platform[platform] = {{"points", f.points},
+                             {"before", f.before},
+                             {"after", f.after},
+                             {"after_median", f.after_median},
+                             {"reduction", f.reduction}};
+  }
   return {{"enabled", enabled},
           {"source", source},
           {"source_used", source_used},
@@ -413,6 +450,7 @@ nlohmann::json EqualizeSummary::ToJson() const {
           {"delta_e76_after", delta_e76_after},
           {"delta_e76_reduction", delta_e76_reduction},
           {"delta_e76_after_median", delta_e76_after_median},
+          {"delta_e76_by_platform", by_platform},
           {"images", images},
           {"seconds", seconds}};
 }

@@ -206,6 +206,12 @@ struct EqualizeOptions {
   absl::Status Check() const;
 };
 
+// Held-out ΔE76 between the aerial and the terrestrial colours of surface points.
+struct DeltaE76Figure {
+  int points = 0;
+  double before = 0, after = 0, after_median = 0, reduction = 0;
+};
+
 struct EqualizeSummary {
   bool enabled = true;
   std::string source, scope;
@@ -217,6 +223,7 @@ struct EqualizeSummary {
   // other point; the tables for this figure are fitted on the others), before and after.
   double delta_e76_before = 0, delta_e76_after = 0, delta_e76_reduction = 0;
   double delta_e76_after_median = 0;
+  std::map<std::string, DeltaE76Figure> delta_e76_by_platform;  // the same per platform
   int evaluation_points = 0;
   int images = 0;
   double seconds = 0;
