@@ -83,16 +83,18 @@ std::vector<Plane> FindPlanes(const PlaneOptions& options,
   if (resampled_out != nullptr) *resampled_out = samples;
 
   // 2. The local orientation of every sample: the normal of its neighbours within one cell
-  // (3×3×3 cells, PCA). Façade candidates have a near-horizontal normal, roof and ground ones a
-  // near-vertical one; edges and noise neither. RANSAC then runs on each kind apart, held to
-  // vertical or horizontal planes: on one cloud of a city block the ground and the roofs won
-  // every round (on tiny7b's dense aerial surface 100 of 100 planes, no façade).
+  // (3×3×3 cells, PCA). A sample on a vertical plane is a façade candidate, one on a horizontal
+  // plane a roof (or ground) candidate, one with fewer than 4 neighbours (a sparse cloud's) is a
+  // candidate for both, and the others (edges, clutter, slopes) for neither: as candidates they
+  // made 200 spurious façades on tiny7b. RANSAC then runs on each kind apart,
+  // held to vertical or horizontal planes: on one cloud of a city block the ground and the roofs
+  // won every round (on tiny7b's dense aerial surface 100 of 100 planes, no façade).
   std::map<std::tuple<int64_t, int64_t, int64_t>, int> sample_of;
   {
     int i = 0;
     for (const auto& [key, c] : cells) sample_of[key] = i++;
   }
-  std::vector<int> vertical_normal, horizontal_normal;
+  std::vector<int> facade_candidates, roof_candidates;
   {
     int i = 0;
     for (const auto& [key, c] : cells) {
@@ -106,7 +108,9 @@ std::vector<Plane> FindPlanes(const PlaneOptions& options,
           }
         }
       }
+      bool vertical = true, horizontal = true;  // isolated: both
       if (nb.size() >= 4) {
+        vertical = horizontal = false;
         Eigen::Vector3d mean = Eigen::Vector3d::Zero();
         for (int k : nb) mean += samples[k];
         mean /= nb.size();
@@ -116,13 +120,12 @@ std::vector<Plane> FindPlanes(const PlaneOptions& options,
         const Eigen::Vector3d normal = eig.eigenvectors().col(0);
         // Planar: the smallest spread well below the middle one.
         if (eig.eigenvalues()(0) < 0.25 * eig.eigenvalues()(1)) {
-          if (std::abs(normal.z()) < std::sin(options.normal_split_deg * M_PI / 180)) {
-            vertical_normal.push_back(i);
-          } else if (std::abs(normal.z()) > std::cos(options.normal_split_deg * M_PI / 180)) {
-            horizontal_normal.push_back(i);
-          }
+          vertical = std::abs(normal.z()) < std::sin(options.normal_split_deg * M_PI / 180);
+          horizontal = std::abs(normal.z()) > std::cos(options.normal_split_deg * M_PI / 180);
         }
       }
+      if (vertical) facade_candidates.push_back(i);
+      if (horizontal) roof_candidates.push_back(i);
       ++i;
     }
   }
@@ -131,7 +134,7 @@ std::vector<Plane> FindPlanes(const PlaneOptions& options,
   std::vector<Plane> planes;
   const double cos_tol = std::cos(options.axis_tolerance_deg * M_PI / 180);
   for (const bool want_facades : {true, false}) {
-    std::vector<int> remaining = want_facades ? vertical_normal : horizontal_normal;
+    std::vector<int> remaining = want_facades ? facade_candidates : roof_candidates;
     int found = 0;
     for (int round = 0; round < 4 * options.max_planes && found < options.max_planes &&
                         static_cast<int>(remaining.size()) >= options.min_points;
