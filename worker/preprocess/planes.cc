@@ -182,6 +182,32 @@ std::vector<Plane> FindPlanes(const PlaneOptions& options,
       const bool facade = std::abs(n.z()) < std::sin(options.axis_tolerance_deg * M_PI / 180);
       const bool horizontal = std::abs(n.z()) > cos_tol;
       if (!facade && !horizontal) continue;  // a slanted fit across structures
+      // Held exactly vertical (façades) or horizontal (roofs, ground), refitted to the inliers:
+      // the normal a façade's 2D line through its inliers' ground plan, the offset their median.
+      // RANSAC's free tilt within axis_tolerance_deg followed the noise of the dense aerial
+      // surface (small7: façades 4-10° off, so beyond the 5° that counts as found).
+      if (facade) {
+        Eigen::Vector2d mean = Eigen::Vector2d::Zero();
+        for (int m : members) mean += samples[m].head<2>();
+        mean /= members.size();
+        Eigen::Matrix2d cov = Eigen::Matrix2d::Zero();
+        for (int m : members) {
+          const Eigen::Vector2d q = samples[m].head<2>() - mean;
+          cov += q * q.transpose();
+        }
+        const Eigen::Vector2d line_normal =
+            Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d>(cov).eigenvectors().col(0);
+        Eigen::Vector3d vertical(line_normal.x(), line_normal.y(), 0);
+        if (vertical.dot(n) < 0) vertical = -vertical;
+        n = vertical.normalized();
+      } else {
+        n = Eigen::Vector3d(0, 0, n.z() < 0 ? -1 : 1);
+      }
+      {
+        std::vector<double> offsets;
+        for (int m : members) offsets.push_back(n.dot(samples[m]));
+        d = Percentile(offsets, 0.5);
+      }
       // Orientation: façades towards the cameras that see their points, horizontal planes up.
       if (facade) {
         Eigen::Vector3d toward = Eigen::Vector3d::Zero();

@@ -81,9 +81,12 @@ struct PlaneOptions {
   int ransac_iterations = 2000;
   // A plane (one connected piece of the inliers, cells of connect_cell_m in the plane) needs
   // this many resampled points; extraction stops at the first RANSAC model with fewer inliers.
+  // The dense aerial surface has holes on façades: with 2 m cells small7's façades broke into
+  // pieces (37 of the 70 observable ones found, 45 with 4 m, 52 with 6 m, where pieces of
+  // coplanar neighbouring buildings begin to join).
   int min_points = 20;
-  double connect_cell_m = 2.0;
-  int max_planes = 200;  // per kind (façades; roofs and ground)
+  double connect_cell_m = 4.0;
+  int max_planes = 500;  // per kind (façades; roofs and ground); small7 has 229 façade pieces
   // A plane whose normal is within this of horizontal is a façade, within this of vertical a
   // roof (or ground); other planes (slanted fits across structures) are dropped.
   double axis_tolerance_deg = 10.0;
