@@ -9,7 +9,8 @@
 
 namespace citymesh::preprocess {
 
-absl::StatusOr<Model> ReadModel(const api::Block& block, const std::filesystem::path& model_dir) {
+absl::StatusOr<Model> ReadModel(const api::Block& block, const std::filesystem::path& model_dir,
+                                bool aerial_surface) {
   absl::StatusOr<sfm::ColmapModel> colmap = sfm::ReadColmapText(model_dir);
   if (!colmap.ok()) return colmap.status();
   std::map<int, sfm::Intrinsics> intrinsics;
@@ -49,10 +50,11 @@ absl::StatusOr<Model> ReadModel(const api::Block& block, const std::filesystem::
     }
     model.views.push_back(std::move(view));
   }
-  // The dense aerial surface, when the sfm stage computed one (older results have none).
+  // The dense aerial surface, when the sfm stage computed one (older results have none); only
+  // select uses it (on small7 it is 870,000 points).
   const std::filesystem::path surface_file = model_dir / "aerial_surface.ply";
   std::error_code ec;
-  if (std::filesystem::exists(surface_file, ec)) {
+  if (aerial_surface && std::filesystem::exists(surface_file, ec)) {
     absl::StatusOr<dense::PlyTable> ply = dense::ReadPly(surface_file);
     if (!ply.ok()) return ply.status();
     for (const char* name : {"x", "y", "z", "nx", "ny", "nz"}) {

@@ -67,10 +67,12 @@ struct Model {
   std::vector<Eigen::Vector3d> aerial_surface, aerial_surface_toward;
 };
 
-// Reads model_dir (cameras.txt, images.txt, points3D.txt, and aerial_surface.ply when present)
-// and joins it with the block (sensor, platform, time). InvalidArgument naming the image when it
-// is not in the block, or the file when aerial_surface.ply is malformed.
-absl::StatusOr<Model> ReadModel(const api::Block& block, const std::filesystem::path& model_dir);
+// Reads model_dir (cameras.txt, images.txt, points3D.txt, and with `aerial_surface`
+// aerial_surface.ply when present) and joins it with the block (sensor, platform, time).
+// InvalidArgument naming the image when it is not in the block, or the file when
+// aerial_surface.ply is malformed.
+absl::StatusOr<Model> ReadModel(const api::Block& block, const std::filesystem::path& model_dir,
+                                bool aerial_surface = false);
 
 // ---------------------------------------------------------------------------------------------
 // select: planes

@@ -40,10 +40,12 @@ std::filesystem::path SfmModelDir(const core::StageContext& context) {
   return context.dir.inputs_dir() / "artifacts" / "sfm";
 }
 
-absl::StatusOr<BlockAndModel> ReadBlockAndModel(const core::StageContext& context) {
+absl::StatusOr<BlockAndModel> ReadBlockAndModel(const core::StageContext& context,
+                                                bool aerial_surface = false) {
   absl::StatusOr<api::Block> block = ReadTaskBlock(context.dir);
   if (!block.ok()) return block.status();
-  absl::StatusOr<preprocess::Model> model = preprocess::ReadModel(*block, SfmModelDir(context));
+  absl::StatusOr<preprocess::Model> model =
+      preprocess::ReadModel(*block, SfmModelDir(context), aerial_surface);
   if (!model.ok()) return model.status();
   return BlockAndModel{std::move(*block), std::move(*model)};
 }
@@ -72,7 +74,7 @@ absl::StatusOr<nlohmann::json> RunSelectStage(const core::StageContext& context)
           .Finish();
   if (!read.ok()) return read;
   if (absl::Status s = options.Check(); !s.ok()) return absl::InvalidArgumentError(s.message());
-  absl::StatusOr<BlockAndModel> input = ReadBlockAndModel(context);
+  absl::StatusOr<BlockAndModel> input = ReadBlockAndModel(context, /*aerial_surface=*/true);
   if (!input.ok()) return input.status();
   absl::StatusOr<preprocess::SelectSummary> summary =
       preprocess::RunSelect(options, input->model, context.progress);
