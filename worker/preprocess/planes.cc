@@ -1,15 +1,10 @@
-// FindPlanes: voxel resampling, PCL RANSAC plane extraction, in-plane connected pieces, corners.
-// The only translation unit of this library that includes PCL (compile time).
-#include <pcl/ModelCoefficients.h>
-#include <pcl/point_types.h>
-#include <pcl/sample_consensus/method_types.h>
-#include <pcl/sample_consensus/model_types.h>
-#include <pcl/segmentation/sac_segmentation.h>
-
+// FindPlanes: voxel resampling, local normals, RANSAC of vertical and horizontal planes,
+// in-plane connected pieces, corners.
 #include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cmath>
 #include <map>
+#include <random>
 #include <tuple>
 
 #include "worker/preprocess/preprocess.h"
@@ -31,6 +26,103 @@ std::pair<Eigen::Vector3d, Eigen::Vector3d> PlaneAxes(const Eigen::Vector3d& n) 
   if (u.norm() < 0.3) u = Eigen::Vector3d::UnitX() - n * n.x();
   u.normalize();
   return {u, n.cross(u).normalized()};
+}
+
+// RANSAC for a plane held vertical (façades: two samples and the vertical axis span it) or
+// horizontal (roofs, ground: one sample). The second sample is drawn among the points within
+// `neighbourhood_m` of the first, so small façades of a large block are found as readily as
+// large ones. Iterations stop at `max_iterations` or when the best inlier share makes a better
+// model unlikely (99 %). Debian's PCL has vertical / horizontal plane models
+// (SACMODEL_PARALLEL_PLANE, SACMODEL_PERPENDICULAR_PLANE), but it allocates them with another
+// Eigen alignment than a caller frees them with (AddressSanitizer: bad free in
+// ~SACSegmentation); its free plane model, used before, tilted façades by 4-10° on the dense
+// aerial surface and let 1 m points of ground and wall into one plane.
+struct HeldPlaneFit {
+  Eigen::Vector3d normal = Eigen::Vector3d::UnitZ();
+  double d = 0;
+  std::vector<int> inliers;
+};
+
+HeldPlaneFit FitHeldPlane(const std::vector<Eigen::Vector3d>& points, bool vertical,
+                          double threshold_m, int max_iterations, double neighbourhood_m,
+                          std::mt19937& rng) {
+  HeldPlaneFit best;
+  const int n = static_cast<int>(points.size());
+  if (n < 3) return best;
+  std::uniform_int_distribution<int> pick(0, n - 1);
+  // Neighbours for the second sample: the points of the first's grid cell and the 8 around it.
+  std::map<std::pair<int64_t, int64_t>, std::vector<int>> cells;
+  auto cell_of = [&](const Eigen::Vector3d& p) {
+    return std::make_pair(static_cast<int64_t>(std::floor(p.x() / neighbourhood_m)),
+                          static_cast<int64_t>(std::floor(p.y() / neighbourhood_m)));
+  };
+  if (vertical) {
+    for (int i = 0; i < n; ++i) cells[cell_of(points[i])].push_back(i);
+  }
+  int best_count = 0;
+  double needed = max_iterations;
+  for (int it = 0; it < max_iterations && it < needed; ++it) {
+    const Eigen::Vector3d& a = points[pick(rng)];
+    Eigen::Vector3d normal = Eigen::Vector3d::UnitZ();
+    if (vertical) {
+      const auto [cx, cy] = cell_of(a);
+      std::vector<const std::vector<int>*> around;
+      size_t total = 0;
+      for (int dx = -1; dx <= 1; ++dx) {
+        for (int dy = -1; dy <= 1; ++dy) {
+          auto found = cells.find({cx + dx, cy + dy});
+          if (found != cells.end()) around.push_back(&found->second), total += found->second.size();
+        }
+      }
+      size_t k = std::uniform_int_distribution<size_t>(0, total - 1)(rng);
+      int j = 0;
+      for (const std::vector<int>* list : around) {
+        if (k < list->size()) {
+          j = (*list)[k];
+          break;
+        }
+        k -= list->size();
+      }
+      const Eigen::Vector3d along(points[j].x() - a.x(), points[j].y() - a.y(), 0);
+      if (along.norm() < 0.5) continue;  // too close to fix a direction
+      normal = Eigen::Vector3d(-along.y(), along.x(), 0).normalized();
+    }
+    const double d = normal.dot(a);
+    int count = 0;
+    for (const Eigen::Vector3d& p : points) count += std::abs(normal.dot(p) - d) <= threshold_m;
+    if (count > best_count) {
+      best_count = count;
+      best.normal = normal;
+      best.d = d;
+      const double w = static_cast<double>(count) / n;
+      const double w_s = vertical ? w * w : w;
+      needed = w_s >= 1 ? 0 : std::log(0.01) / std::log(1 - std::max(w_s, 1e-12));
+    }
+  }
+  // Refined on its inliers (least squares, held to the kind) and the inliers counted again: a
+  // plane through two samples is tilted by their noise and misses the far ends of a wall.
+  for (int round = 0; round < 3; ++round) {
+    best.inliers.clear();
+    for (int i = 0; i < n; ++i) {
+      if (std::abs(best.normal.dot(points[i]) - best.d) <= threshold_m) best.inliers.push_back(i);
+    }
+    if (best.inliers.size() < 3 || round == 2) break;
+    Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+    for (int i : best.inliers) mean += points[i];
+    mean /= best.inliers.size();
+    if (vertical) {
+      Eigen::Matrix2d cov = Eigen::Matrix2d::Zero();
+      for (int i : best.inliers) {
+        const Eigen::Vector2d q = (points[i] - mean).head<2>();
+        cov += q * q.transpose();
+      }
+      const Eigen::Vector2d line_normal =
+          Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d>(cov).eigenvectors().col(0);
+      best.normal = Eigen::Vector3d(line_normal.x(), line_normal.y(), 0).normalized();
+    }
+    best.d = best.normal.dot(mean);
+  }
+  return best;
 }
 
 }  // namespace
@@ -132,45 +224,24 @@ std::vector<Plane> FindPlanes(const PlaneOptions& options,
 
   // 3. Iterative RANSAC on the points of one kind not yet explained.
   std::vector<Plane> planes;
-  const double cos_tol = std::cos(options.axis_tolerance_deg * M_PI / 180);
+  std::mt19937 rng(7);  // deterministic: the same cloud gives the same planes
   for (const bool want_facades : {true, false}) {
     std::vector<int> remaining = want_facades ? facade_candidates : roof_candidates;
     int found = 0;
     for (int round = 0; round < 4 * options.max_planes && found < options.max_planes &&
                         static_cast<int>(remaining.size()) >= options.min_points;
          ++round) {
-      pcl::PointCloud<pcl::PointXYZ>::Ptr cloud(new pcl::PointCloud<pcl::PointXYZ>);
-      cloud->reserve(remaining.size());
-      for (int i : remaining) {
-        cloud->push_back(pcl::PointXYZ(static_cast<float>(samples[i].x()),
-                                       static_cast<float>(samples[i].y()),
-                                       static_cast<float>(samples[i].z())));
-      }
-      pcl::SACSegmentation<pcl::PointXYZ> seg;
-      seg.setOptimizeCoefficients(true);
-      // Façades: planes parallel to the vertical axis; roofs and ground: perpendicular to it.
-      seg.setModelType(want_facades ? pcl::SACMODEL_PARALLEL_PLANE
-                                    : pcl::SACMODEL_PERPENDICULAR_PLANE);
-      seg.setAxis(Eigen::Vector3f::UnitZ());
-      seg.setEpsAngle(options.axis_tolerance_deg * M_PI / 180);
-      seg.setMethodType(pcl::SAC_RANSAC);
-      seg.setDistanceThreshold(options.distance_threshold_m);
-      seg.setMaxIterations(options.ransac_iterations);
-      seg.setInputCloud(cloud);
-      pcl::PointIndices inliers;
-      pcl::ModelCoefficients coefficients;
-      seg.segment(inliers, coefficients);
-      if (static_cast<int>(inliers.indices.size()) < options.min_points ||
-          coefficients.values.size() != 4) {
-        break;
-      }
-      Eigen::Vector3d n(coefficients.values[0], coefficients.values[1], coefficients.values[2]);
-      const double norm = n.norm();
-      if (!(norm > 0)) break;
-      n /= norm;
-      double d = -coefficients.values[3] / norm;
+      std::vector<Eigen::Vector3d> points_left;
+      points_left.reserve(remaining.size());
+      for (int i : remaining) points_left.push_back(samples[i]);
+      const HeldPlaneFit fit =
+          FitHeldPlane(points_left, want_facades, options.distance_threshold_m,
+                       options.ransac_iterations, options.connect_cell_m * 4, rng);
+      if (static_cast<int>(fit.inliers.size()) < options.min_points) break;
+      Eigen::Vector3d n = fit.normal;
+      double d = fit.d;
       std::vector<int> members;
-      for (int k : inliers.indices) members.push_back(remaining[k]);
+      for (int k : fit.inliers) members.push_back(remaining[k]);
       std::vector<char> taken(samples.size(), 0);
       for (int m : members) taken[m] = 1;
       std::vector<int> rest;
@@ -179,9 +250,7 @@ std::vector<Plane> FindPlanes(const PlaneOptions& options,
       }
       remaining.swap(rest);
 
-      const bool facade = std::abs(n.z()) < std::sin(options.axis_tolerance_deg * M_PI / 180);
-      const bool horizontal = std::abs(n.z()) > cos_tol;
-      if (!facade && !horizontal) continue;  // a slanted fit across structures
+      const bool facade = want_facades;
       // Held exactly vertical (façades) or horizontal (roofs, ground), refitted to the inliers:
       // the normal a façade's 2D line through its inliers' ground plan, the offset their median.
       // RANSAC's free tilt within axis_tolerance_deg followed the noise of the dense aerial

@@ -1,7 +1,8 @@
 // The pre-processing stages (DESIGN.md §3, paper 2.2, issue 7): `select`, `equalize`, `mask`.
 // All three run after `sfm` on its COLMAP model (local frame) and drive `dense` and `texture`:
 //
-//   select    façade/roof planes by RANSAC (PCL) on the sparse aerial cloud resampled to ~1 m,
+//   select    façade/roof planes by RANSAC on the aerial cloud (sparse tie points and the sfm
+//             stage's dense aerial surface) resampled to ~1 m,
 //             with corners; per plane the images to keep by the paper's criteria, cheapest
 //             first (each rejecting before the next runs). Output select/selection.json.
 //   equalize  histogram specification of every terrestrial platform to the aerial reference
@@ -108,7 +109,8 @@ struct Plane {
 };
 
 // points: the aerial cloud; toward_cameras: per point the unit mean direction to the cameras
-// that observe it (orients façade normals outwards). PCL RANSAC, iterative extraction.
+// that observe it (orients façade normals outwards). RANSAC held to vertical / horizontal
+// planes (planes.cc says why not PCL's), iterative extraction.
 std::vector<Plane> FindPlanes(const PlaneOptions& options,
                               const std::vector<Eigen::Vector3d>& points,
                               const std::vector<Eigen::Vector3d>& toward_cameras,
@@ -141,6 +143,12 @@ struct SelectOptions {
   // something the aerial images do not cover (a narrow alley): selection has nothing to judge
   // it by, and it is kept ("uncovered") instead of losing that part of the model.
   int min_covered_points = 20;
+  // Likewise when less than this share of the image's own tie points (what it does see) lies on
+  // a plane (within 1 m of it, inside its rectangle grown by 1 m): the aerial cloud holds the
+  // roofs and façades around it, so the first rule does not fire, but not the wall in front of
+  // it (the street canyon's lower façades, the alley's walls). On tiny7b these were the MMS left
+  // and the backpack side cameras; without them the selection ablation's mesh lost its façades.
+  double min_plane_share = 0.5;
   absl::Status Check() const;
 };
 

@@ -166,6 +166,24 @@ TEST(RunSelect, AppliesTheCriteriaInOrder) {
   EXPECT_EQ(summary->images[4].reason, "distance");
   EXPECT_EQ(summary->images_kept, 2);
   EXPECT_EQ(summary->image_rejections["distance"], 1);
+  // The view looking along the wall sees, by its own tie points, a wall 3 m in front of the box
+  // that no plane holds: kept as "uncovered", not rejected (min_plane_share).
+  for (double y = -4; y <= -2; y += 0.5) {
+    for (double z = 0; z <= 4; z += 0.5) {
+      model.views[3].observations.emplace_back(Eigen::Vector2d(100, 100),
+                                               static_cast<int>(model.points.size()));
+      model.points.push_back({.xyz = {15, y, z}, .views = {3}});
+    }
+  }
+  summary = RunSelect(options, model, progress);
+  ASSERT_TRUE(summary.ok());
+  EXPECT_TRUE(summary->images[3].kept);
+  EXPECT_EQ(summary->images[3].reason, "uncovered");
+  EXPECT_EQ(summary->images_uncovered, 1);
+  options.min_plane_share = 0;
+  summary = RunSelect(options, model, progress);
+  ASSERT_TRUE(summary.ok());
+  EXPECT_EQ(summary->images[3].reason, "view_angle");
   // Disabled: everything kept.
   options.enabled = false;
   summary = RunSelect(options, model, progress);

@@ -87,6 +87,29 @@ int TestPair(const SelectOptions& o, const Plane& plane, const ModelView& view,
   return 3;
 }
 
+// Share of the view's tie points that lie on one of the planes: within 1 m of it and inside its
+// rectangle grown by 1 m. 1 when the view has no tie points (nothing to judge by).
+double PlaneShare(const std::vector<Plane>& planes, const Model& model, const ModelView& view) {
+  if (view.observations.empty()) return 1;
+  int on_plane = 0;
+  for (const auto& [px, p] : view.observations) {
+    const Eigen::Vector3d& x = model.points[p].xyz;
+    for (const Plane& plane : planes) {
+      if (std::abs(plane.normal.dot(x) - plane.d) > 1.0) continue;
+      const Eigen::Vector3d u = (plane.corners[1] - plane.corners[0]).normalized();
+      const Eigen::Vector3d v = (plane.corners[3] - plane.corners[0]).normalized();
+      const double a = u.dot(x - plane.corners[0]), b = v.dot(x - plane.corners[0]);
+      const double length = (plane.corners[1] - plane.corners[0]).norm();
+      const double height = (plane.corners[3] - plane.corners[0]).norm();
+      if (a >= -1 && a <= length + 1 && b >= -1 && b <= height + 1) {
+        ++on_plane;
+        break;
+      }
+    }
+  }
+  return static_cast<double>(on_plane) / view.observations.size();
+}
+
 nlohmann::json Vec(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
 
 }  // namespace
@@ -111,6 +134,9 @@ absl::Status SelectOptions::Check() const {
     return absl::InvalidArgumentError("min_points_inside_fraction: must be in [0, 1]");
   }
   if (min_covered_points < 0) return absl::InvalidArgumentError("min_covered_points: must be >= 0");
+  if (!(min_plane_share >= 0 && min_plane_share <= 1)) {
+    return absl::InvalidArgumentError("min_plane_share: must be in [0, 1]");
+  }
   return absl::OkStatus();
 }
 
@@ -188,7 +214,8 @@ absl::StatusOr<SelectSummary> RunSelect(const SelectOptions& options, const Mode
         std::optional<Eigen::Vector2d> px = sfm::ProjectWorldPoint(view.intrinsics, view.pose, p);
         if (px && Inside(view.intrinsics, *px)) ++covered;
       }
-      if (covered < options.min_covered_points) {
+      if (covered < options.min_covered_points ||
+          PlaneShare(summary.planes, model, view) < options.min_plane_share) {
         sel.kept = true;
         sel.reason = "uncovered";
         ++summary.images_uncovered;

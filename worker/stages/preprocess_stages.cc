@@ -71,6 +71,7 @@ absl::StatusOr<nlohmann::json> RunSelectStage(const core::StageContext& context)
           .Read("max_view_angle_deg", &options.max_view_angle_deg)
           .Read("min_points_inside_fraction", &options.min_points_inside_fraction)
           .Read("min_covered_points", &options.min_covered_points)
+          .Read("min_plane_share", &options.min_plane_share)
           .Finish();
   if (!read.ok()) return read;
   if (absl::Status s = options.Check(); !s.ok()) return absl::InvalidArgumentError(s.message());
