@@ -139,9 +139,6 @@ absl::Status PlaneOptions::Check() const {
   if (!(normal_split_deg > 0 && normal_split_deg < 45)) {
     return absl::InvalidArgumentError("normal_split_deg: must be in (0, 45)");
   }
-  if (!(axis_tolerance_deg >= 0 && axis_tolerance_deg < 45)) {
-    return absl::InvalidArgumentError("axis_tolerance_deg: must be in [0, 45)");
-  }
   return absl::OkStatus();
 }
 
@@ -251,10 +248,8 @@ std::vector<Plane> FindPlanes(const PlaneOptions& options,
       remaining.swap(rest);
 
       const bool facade = want_facades;
-      // Held exactly vertical (façades) or horizontal (roofs, ground), refitted to the inliers:
-      // the normal a façade's 2D line through its inliers' ground plan, the offset their median.
-      // RANSAC's free tilt within axis_tolerance_deg followed the noise of the dense aerial
-      // surface (small7: façades 4-10° off, so beyond the 5° that counts as found).
+      // Refitted to the final inliers, still exactly vertical or horizontal: a façade's normal
+      // from the 2D line through its inliers' ground plan, the offset their median.
       if (facade) {
         Eigen::Vector2d mean = Eigen::Vector2d::Zero();
         for (int m : members) mean += samples[m].head<2>();

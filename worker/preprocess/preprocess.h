@@ -90,9 +90,6 @@ struct PlaneOptions {
   int min_points = 20;
   double connect_cell_m = 4.0;
   int max_planes = 500;  // per kind (façades; roofs and ground); small7 has 229 façade pieces
-  // A plane whose normal is within this of horizontal is a façade, within this of vertical a
-  // roof (or ground); other planes (slanted fits across structures) are dropped.
-  double axis_tolerance_deg = 10.0;
   // A resampled point is a façade candidate when its local normal (PCA of its 3×3×3 cells) is
   // within this of horizontal, a roof / ground candidate within this of vertical.
   double normal_split_deg = 30.0;
@@ -122,8 +119,8 @@ std::vector<Plane> FindPlanes(const PlaneOptions& options,
 struct SelectOptions {
   // false: every image is kept (the ablation). Off by default for now: the e2e run with
   // selection on lost every backpack depth map (session 5, when the sparse cloud found 9 % of
-  // the façades; with the dense aerial surface 67 % of those two aerial stations see on tiny7b),
-  // and the selection ablation on small has not been measured; see issue 7.
+  // the façades; with the dense aerial surface 76 % of those two aerial stations see on tiny7b,
+  // 74 % on small7), and the selection ablation on small has not been measured; see issue 7.
   bool enabled = false;
   PlaneOptions planes;
   // Aerial: ≥ min_corners_inside of the 4 corners inside the image; unoccluded: at least
