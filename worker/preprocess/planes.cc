@@ -2,11 +2,12 @@
 // in-plane connected pieces, corners.
 #include <Eigen/Eigenvalues>
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <map>
 #include <random>
-#include <tuple>
 
+#include "worker/dense/cloud/cloud.h"
 #include "worker/preprocess/preprocess.h"
 
 namespace citymesh::preprocess {
@@ -147,28 +148,10 @@ std::vector<Plane> FindPlanes(const PlaneOptions& options,
                               const std::vector<Eigen::Vector3d>& toward_cameras,
                               std::vector<Eigen::Vector3d>* resampled_out) {
   // 1. Resample: centroid (and mean camera direction) per voxel.
-  struct Cell {
-    Eigen::Vector3d sum = Eigen::Vector3d::Zero(), dir = Eigen::Vector3d::Zero();
-    int n = 0;
-  };
-  std::map<std::tuple<int64_t, int64_t, int64_t>, Cell> cells;
-  for (size_t i = 0; i < points.size(); ++i) {
-    const Eigen::Vector3d& p = points[i];
-    const auto key =
-        std::make_tuple(static_cast<int64_t>(std::floor(p.x() / options.sample_spacing_m)),
-                        static_cast<int64_t>(std::floor(p.y() / options.sample_spacing_m)),
-                        static_cast<int64_t>(std::floor(p.z() / options.sample_spacing_m)));
-    Cell& c = cells[key];
-    c.sum += p;
-    if (i < toward_cameras.size()) c.dir += toward_cameras[i];
-    ++c.n;
-  }
-  std::vector<Eigen::Vector3d> samples, dirs;
-  for (const auto& [key, c] : cells) {
-    samples.push_back(c.sum / c.n);
-    dirs.push_back(c.dir.norm() > 0 ? Eigen::Vector3d(c.dir.normalized())
-                                    : Eigen::Vector3d::Zero());
-  }
+  const dense::VoxelMeans voxels =
+      dense::ThinToVoxels(points, toward_cameras, options.sample_spacing_m);
+  const std::vector<Eigen::Vector3d>& samples = voxels.points;
+  const std::vector<Eigen::Vector3d>& dirs = voxels.directions;
   if (resampled_out != nullptr) *resampled_out = samples;
 
   // 2. The local orientation of every sample: the normal of its neighbours within one cell
@@ -178,16 +161,12 @@ std::vector<Plane> FindPlanes(const PlaneOptions& options,
   // made 200 spurious façades on tiny7b. RANSAC then runs on each kind apart,
   // held to vertical or horizontal planes: on one cloud of a city block the ground and the roofs
   // won every round (on tiny7b's dense aerial surface 100 of 100 planes, no façade).
-  std::map<std::tuple<int64_t, int64_t, int64_t>, int> sample_of;
-  {
-    int i = 0;
-    for (const auto& [key, c] : cells) sample_of[key] = i++;
-  }
+  std::map<std::array<int64_t, 3>, int> sample_of;
+  for (size_t i = 0; i < voxels.cells.size(); ++i) sample_of[voxels.cells[i]] = static_cast<int>(i);
   std::vector<int> facade_candidates, roof_candidates;
   {
     int i = 0;
-    for (const auto& [key, c] : cells) {
-      const auto [kx, ky, kz] = key;
+    for (const auto& [kx, ky, kz] : voxels.cells) {
       std::vector<int> nb;
       for (int dx = -1; dx <= 1; ++dx) {
         for (int dy = -1; dy <= 1; ++dy) {

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdint>
 #include <fstream>
+#include <map>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -225,6 +226,35 @@ absl::StatusOr<TriangleMesh> ReadMeshPly(const std::filesystem::path& path) {
   for (size_t i = 0; i < mesh.vertices.size(); ++i) mesh.vertices[i] = {x[i], y[i], z[i]};
   mesh.faces = std::move(table->faces);
   return mesh;
+}
+
+VoxelMeans ThinToVoxels(const std::vector<Eigen::Vector3d>& points,
+                        const std::vector<Eigen::Vector3d>& directions, double spacing_m) {
+  struct Cell {
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero(), dir = Eigen::Vector3d::Zero();
+    int n = 0;
+  };
+  std::map<std::array<int64_t, 3>, Cell> cells;
+  for (size_t i = 0; i < points.size(); ++i) {
+    const Eigen::Vector3d& p = points[i];
+    Cell& c = cells[{static_cast<int64_t>(std::floor(p.x() / spacing_m)),
+                     static_cast<int64_t>(std::floor(p.y() / spacing_m)),
+                     static_cast<int64_t>(std::floor(p.z() / spacing_m))}];
+    c.sum += p;
+    if (i < directions.size()) c.dir += directions[i];
+    ++c.n;
+  }
+  VoxelMeans out;
+  out.cells.reserve(cells.size());
+  out.points.reserve(cells.size());
+  out.directions.reserve(cells.size());
+  for (const auto& [key, c] : cells) {
+    out.cells.push_back(key);
+    out.points.push_back(c.sum / c.n);
+    out.directions.push_back(c.dir.norm() > 0 ? Eigen::Vector3d(c.dir.normalized())
+                                              : Eigen::Vector3d::Zero());
+  }
+  return out;
 }
 
 }  // namespace citymesh::dense

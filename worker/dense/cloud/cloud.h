@@ -40,6 +40,16 @@ absl::Status WriteCloudPly(const std::filesystem::path& path, const DenseCloud& 
 // clouds from other tools load too. A platform value outside 0..2 is an error naming the file.
 absl::StatusOr<DenseCloud> ReadCloudPly(const std::filesystem::path& path);
 
+// Points thinned to one per cell of a spacing_m grid from the origin: per occupied cell its
+// index, the mean position and the normalised mean direction of its points (zero when they
+// cancel; directions may be shorter than points, the rest count as zero). Cells in index order.
+struct VoxelMeans {
+  std::vector<std::array<int64_t, 3>> cells;
+  std::vector<Eigen::Vector3d> points, directions;
+};
+VoxelMeans ThinToVoxels(const std::vector<Eigen::Vector3d>& points,
+                        const std::vector<Eigen::Vector3d>& directions, double spacing_m);
+
 struct TriangleMesh {
   std::vector<Eigen::Vector3d> vertices;  // local frame unless a comment says otherwise
   std::vector<std::array<uint32_t, 3>> faces;

@@ -175,5 +175,23 @@ TEST(Cloud, ReadsTheSimulatorsReferenceLidar) {
   EXPECT_DOUBLE_EQ(table->vertex.at("range")[0], 12.5);
 }
 
+TEST(Cloud, ThinToVoxelsAveragesEachCell) {
+  // Two points in cell (0, 0, 0) with opposite directions, one in cell (-1, 2, 0) without one.
+  const std::vector<Eigen::Vector3d> points = {{0.1, 0.2, 0.3}, {0.3, 0.4, 0.1}, {-0.2, 1.1, 0.4}};
+  const std::vector<Eigen::Vector3d> directions = {Eigen::Vector3d::UnitX(),
+                                                   -Eigen::Vector3d::UnitX()};
+  const VoxelMeans v = ThinToVoxels(points, directions, 0.5);
+  ASSERT_EQ(v.cells.size(), 2u);
+  EXPECT_EQ(v.cells[0], (std::array<int64_t, 3>{-1, 2, 0}));  // index order
+  EXPECT_EQ(v.cells[1], (std::array<int64_t, 3>{0, 0, 0}));
+  EXPECT_TRUE(v.points[0].isApprox(Eigen::Vector3d(-0.2, 1.1, 0.4)));
+  EXPECT_TRUE(v.points[1].isApprox(Eigen::Vector3d(0.2, 0.3, 0.2)));
+  EXPECT_EQ(v.directions[0], Eigen::Vector3d::Zero());  // none given
+  EXPECT_EQ(v.directions[1], Eigen::Vector3d::Zero());  // they cancel
+  const VoxelMeans one = ThinToVoxels({{0, 0, 0}, {0.1, 0, 0}}, {{0, 3, 0}, {0, 1, 0}}, 1.0);
+  ASSERT_EQ(one.points.size(), 1u);
+  EXPECT_TRUE(one.directions[0].isApprox(Eigen::Vector3d::UnitY()));
+}
+
 }  // namespace
 }  // namespace citymesh::dense

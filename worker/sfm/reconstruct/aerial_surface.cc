@@ -7,9 +7,9 @@
 #include <memory>
 #include <opencv2/core.hpp>
 #include <optional>
-#include <tuple>
 
 #include "absl/strings/str_cat.h"
+#include "worker/dense/cloud/cloud.h"
 #include "worker/dense/cloud/ply.h"
 #include "worker/dense/stereo/dense.h"
 #include "worker/dense/stereo/rectify.h"
@@ -165,32 +165,16 @@ absl::Status WriteAerialSurface(const std::filesystem::path& file,
   if (toward_camera.size() != points.size()) {
     return absl::InvalidArgumentError("WriteAerialSurface: one direction per point expected");
   }
-  struct Cell {
-    Eigen::Vector3d sum = Eigen::Vector3d::Zero(), dir = Eigen::Vector3d::Zero();
-    int n = 0;
-  };
-  std::map<std::tuple<int64_t, int64_t, int64_t>, Cell> cells;
-  for (size_t i = 0; i < points.size(); ++i) {
-    const Eigen::Vector3d& p = points[i];
-    Cell& c = cells[{static_cast<int64_t>(std::floor(p.x() / spacing_m)),
-                     static_cast<int64_t>(std::floor(p.y() / spacing_m)),
-                     static_cast<int64_t>(std::floor(p.z() / spacing_m))}];
-    c.sum += p;
-    c.dir += toward_camera[i];
-    ++c.n;
-  }
+  const dense::VoxelMeans voxels = dense::ThinToVoxels(points, toward_camera, spacing_m);
   std::vector<dense::PlyColumn> columns;
   for (const char* name : {"x", "y", "z", "nx", "ny", "nz"}) {
     columns.push_back({.name = name, .type = dense::PlyType::kFloat32, .values = {}});
-    columns.back().values.reserve(cells.size());
+    columns.back().values.reserve(voxels.points.size());
   }
-  for (const auto& [key, c] : cells) {
-    const Eigen::Vector3d p = c.sum / c.n;
-    const Eigen::Vector3d d =
-        c.dir.norm() > 0 ? Eigen::Vector3d(c.dir.normalized()) : Eigen::Vector3d::Zero();
+  for (size_t i = 0; i < voxels.points.size(); ++i) {
     for (int k = 0; k < 3; ++k) {
-      columns[k].values.push_back(p[k]);
-      columns[3 + k].values.push_back(d[k]);
+      columns[k].values.push_back(voxels.points[i][k]);
+      columns[3 + k].values.push_back(voxels.directions[i][k]);
     }
   }
   return dense::WritePly(file, columns, {},
