@@ -8,7 +8,8 @@ if(TARGET citymesh_sfm_model)
     PRIVATE_DEPS opencv_core opencv_calib3d TBB::tbb)
   target_include_directories(citymesh_sfm_matching SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 
-  add_citymesh_test(sfm matching SOURCES matching_test.cc TIMEOUT 120
+  # 11 s in the normal build; with ASan + UBSan 64 s in one CI run and over 120 s in the next.
+  add_citymesh_test(sfm matching SOURCES matching_test.cc TIMEOUT 300
     DEPS citymesh_sfm_matching citymesh_sfm_features opencv_core opencv_imgproc opencv_imgcodecs)
   target_include_directories(sfm_matching_test SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 
