@@ -6,7 +6,9 @@
 #  3. model.obj (export's copy of the textured mesh) and the untextured mesh.ply (the
 #     simulator renders it with its grey plaster) rendered by `citymesh-simulate render` from
 #     the TRUE poses of the withheld images (truth/cameras.json, shifted into the job's local
-#     frame by sfm/origin.json).
+#     frame by sfm/origin.json). The textures show as captured (unlit, as the glb's
+#     KHR_materials_unlit material shows them in a portal): they are photographs and hold their
+#     light already. A re-lit render (--relight-textures) is scored for reference.
 #  4. citymesh-texture-score: luminance SSIM after per-image mean/σ normalisation, on pixels
 #     where the reconstruction lies within max(5 %, 0.2 m) of the true surface (texture fidelity
 #     where there is geometry; the mesh's holes and errors are scored by the dense benchmark),
@@ -18,7 +20,8 @@ set -euo pipefail
 build="$(cd "${1:-build}" && pwd)"
 bin="$build/bin"
 work="$(mktemp -d "${TMPDIR:-/tmp}/citymesh-bench-texture.XXXXXX")"
-trap 'rm -rf "$work"' EXIT
+# KEEP_WORK=1 keeps the run and the renders for a look afterwards (the path goes to stderr).
+if [ -n "${KEEP_WORK:-}" ]; then echo "work dir: $work" >&2; else trap 'rm -rf "$work"' EXIT; fi
 if [ -n "${2:-}" ]; then
   source_block="$(cd "$2" && pwd)"
 else
@@ -72,6 +75,10 @@ PY
   --out "$work/render_textured" >/dev/null
 "$bin/citymesh-simulate" render --mesh "$work/run/mesh.ply" --cameras "$work/cams.json" \
   --out "$work/render_grey" >/dev/null
+# For reference: the textures re-lit as albedo maps by the simulator's sun and sky (double
+# lighting; a portal shows the glb unlit, KHR_materials_unlit).
+"$bin/citymesh-simulate" render --relight-textures --mesh "$work/run/model.obj" \
+  --cameras "$work/cams.json" --out "$work/render_relit" >/dev/null
 
 # 4. scores
 for kind in textured grey; do
@@ -82,6 +89,10 @@ for kind in textured grey; do
       --reduce "$reduce" --min-covered 0.02 >"$work/score_${kind}_$reduce.json"
   done
 done
+"$bin/citymesh-texture-score" --block "$source_block" --cameras "$work/cams.json" \
+  --rendered "$work/render_relit" --coverage-mesh "$work/run/mesh.ply" \
+  --truth-mesh "$source_block/truth/mesh.ply" --origin "$work/run/sfm/origin.json" \
+  --reduce 4 --min-covered 0.02 >"$work/score_relit_4.json"
 
 python3 - "$work" "$start" "$end" <<'PY'
 import json, sys
@@ -97,6 +108,7 @@ print(json.dumps({
     "withheld_images": t4["images"], "scored_images": t4["scored_images"],
     "ssim_median_textured": round(t4["ssim_median"], 3),
     "ssim_median_grey": round(g4["ssim_median"], 3),
+    "ssim_median_textured_relit": round(load("score_relit_4")["ssim_median"], 3),
     "ssim_goal_median": 0.6, "ssim_goal_met": t4["ssim_median"] >= 0.6,
     "textured_over_grey": round(t4["ssim_median"] / max(1e-9, g4["ssim_median"]), 2),
     "ssim_full_resolution": {"textured": round(t1["ssim_median"], 3),
@@ -114,7 +126,9 @@ print(json.dumps({
                 "stage_seconds": round(texture["seconds"], 1)},
     "export": {"textured": export["textured"],
                "draco_ratio_without_textures": round(export["glb"]["compression_ratio"], 4),
-               "draco_ratio_goal": 0.2, "glb_bytes": export["glb"]["bytes"],
+               "draco_ratio_goal": 0.2,
+               "draco_ratio_with_textures": round(export["glb"]["compression_ratio_with_textures"], 4),
+               "glb_bytes": export["glb"]["bytes"],
                "glb_texture_bytes": export["glb"]["texture_bytes"]},
 }))
 PY

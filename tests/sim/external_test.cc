@@ -131,11 +131,13 @@ void WriteCameraLookingNorth(const fs::path& dir) {
   std::ofstream(dir / "cameras.json") << cams.dump();
 }
 
-cv::Mat Render(const fs::path& dir, const std::string& mesh, const std::string& out) {
+cv::Mat Render(const fs::path& dir, const std::string& mesh, const std::string& out,
+               const std::string& extra_args = "") {
   int rc = 0;
   const std::string log =
       Capture("render --mesh " + (dir / mesh).string() + " --cameras " +
-                  (dir / "cameras.json").string() + " --out " + (dir / out).string(),
+                  (dir / "cameras.json").string() + " --out " + (dir / out).string() + " " +
+                  extra_args,
               dir, &rc);
   EXPECT_EQ(rc, 0) << log;
   return cv::imread((dir / out / "images" / "view.jpg").string());
@@ -159,6 +161,25 @@ TEST(ExternalScene, TexturedObjAndGlbShowTheirTextureImages) {
   EXPECT_GT(blue[0], blue[1] + 40) << blue;
   EXPECT_GT(blue[0], blue[2] + 40) << blue;
   EXPECT_GT(std::min({white[0], white[1], white[2]}), 120) << white;
+  // A reconstruction's texture is a photograph: by default it shows as captured, so a texel
+  // comes back as its byte (up to the two JPEG encodings); --relight-textures lights it as an
+  // albedo map instead (the sun, the sky and the campaign's white balance change it).
+  const cv::Mat texture = QuadrantTexture();
+  const cv::Mat relit = Render(dir, "wall.obj", "relit", "--relight-textures");
+  ASSERT_FALSE(relit.empty());
+  double captured_error = 0, relit_error = 0;
+  for (auto [u, v, tu, tv] : {std::array{20, 12, 16, 16}, {44, 12, 48, 16}, {20, 36, 16, 48},
+                              {44, 36, 48, 48}}) {
+    for (int k = 0; k < 3; ++k) {
+      const double truth = texture.at<cv::Vec3b>(tv, tu)[k];
+      captured_error = std::max(captured_error, std::abs(at(obj, u, v)[k] - truth));
+      relit_error = std::max(relit_error, std::abs(at(relit, u, v)[k] - truth));
+    }
+  }
+  std::printf("largest channel error at the quadrant centres: captured %.0f, relit %.0f\n",
+              captured_error, relit_error);
+  EXPECT_LE(captured_error, 6);
+  EXPECT_GT(relit_error, 20);
   // The glb (other reader, other uv and axis conventions, node transform) renders the same.
   const cv::Mat glb = Render(dir, "wall.glb", "glb");
   ASSERT_FALSE(glb.empty());

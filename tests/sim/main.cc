@@ -64,6 +64,9 @@ int main(int argc, char** argv) {
       ->check(CLI::ExistingFile);
   render->add_option("--out", ro.out_dir, "output folder")->required();
   render->add_option("--spp", ro.samples_per_pixel, "samples per pixel")->check(CLI::Range(1, 64));
+  bool relight_textures = false;
+  render->add_flag("--relight-textures", relight_textures,
+                   "light textured faces as albedo maps (default: show them as captured, unlit)");
 
   CLI11_PARSE(app, argc, argv);
   // Benchmarks compare against a one-thread run; TBB honours this for every loop of the process.
@@ -73,6 +76,7 @@ int main(int argc, char** argv) {
                                                   static_cast<size_t>(threads));
   try {
     if (render->parsed()) {
+      ro.textures_are_captured = !relight_textures;
       const int n = RenderMesh(ro);
       std::printf("rendered %d images into %s\n", n, ro.out_dir.c_str());
       return 0;

@@ -205,6 +205,7 @@ struct SampleResult {
   Rgb radiance;
   DynamicKind kind{};  // of the primary hit, if dynamic
   bool dynamic = false;
+  bool captured = false;  // radiance is a captured texture's value (Look::textures_are_captured)
 };
 
 // `stratum` in [0, 1) is the azimuth fraction of the obscurance ray; the samples of one pixel
@@ -237,6 +238,11 @@ SampleResult Shade(const ShadeContext& c, const Vec3& org, const Vec3& dir, doub
     const float level = std::log2(std::max(1.f, ss.footprint_m / s.face_texel_m[h.prim]));
     m.albedo = SampleTexture(s.textures[static_cast<size_t>(s.face_texture[h.prim])], px, level);
     m.mirror = 0.f;
+    if (c.look.textures_are_captured && depth == 0) {
+      out.radiance = m.albedo;
+      out.captured = true;
+      return out;
+    }
   }
   const Vec3 o = p + n * 2e-3;
   // Direct sun with hard shadows.
@@ -316,7 +322,9 @@ RenderOutput RenderImage(const Tracer& tracer, const Tracer::Dynamic& dyn, const
       uint8_t* row = out.image.ptr<uint8_t>(y);
       for (int x = 0; x < w; ++x) {
         Rng rng(seed, Stream::kPixel, image_id, static_cast<uint64_t>(y) * w + x);
-        Rgb sum = Rgb::Zero();
+        // Samples on captured textures are output values already; the others get the camera.
+        Rgb sum = Rgb::Zero(), sum_captured = Rgb::Zero();
+        int n_captured = 0;
         bool moving = false, rig = false;
         for (int sy = 0; sy < axis; ++sy) {
           for (int sx = 0; sx < axis; ++sx) {
@@ -324,11 +332,17 @@ RenderOutput RenderImage(const Tracer& tracer, const Tracer::Dynamic& dyn, const
             const double stratum = (sy * axis + sx + rng.Uniform()) / (axis * axis);
             const SampleResult r =
                 Shade(ctx, cam.pose.center, ray_dir(x, y, fu, fv), 0, 0, stratum, rng);
-            sum += r.radiance;
+            if (r.captured) {
+              sum_captured += r.radiance;
+              ++n_captured;
+            } else {
+              sum += r.radiance;
+            }
             if (r.dynamic) (r.kind == DynamicKind::kMoving ? moving : rig) = true;
           }
         }
-        Rgb c = sum / static_cast<float>(axis * axis);
+        const int n_samples = axis * axis, n_lit = n_samples - n_captured;
+        Rgb c = sum / static_cast<float>(std::max(1, n_lit));
         const double du = x + 0.5 - cam.k.cx, dv = y + 0.5 - cam.k.cy;
         const float vig = static_cast<float>(1.0 - vignetting * (du * du + dv * dv) / r2max);
         c = c.cwiseProduct(look.white_balance) * (look.exposure * vig);
@@ -338,6 +352,7 @@ RenderOutput RenderImage(const Tracer& tracer, const Tracer::Dynamic& dyn, const
           const float sigma =
               std::sqrt(look.shot_noise * std::max(lin, 0.f) + look.read_noise * look.read_noise);
           lin += static_cast<float>(rng.Normal()) * sigma;
+          if (n_captured > 0) lin = (lin * n_lit + sum_captured[k]) / n_samples;
           row[3 * x + (2 - k)] = ToByte(lin);  // BGR
         }
         if (moving) out.moving.at<uint8_t>(y, x) = 255;

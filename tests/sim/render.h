@@ -69,6 +69,12 @@ struct Look {
   Rgb white_balance = Rgb(1, 1, 1);
   float read_noise = 0.004f, shot_noise = 0.0004f;
   int samples_per_pixel = 4;  // 2x2 stratified, jittered
+  // Photogrammetric textures are photographs: they already hold the light, the shadows and the
+  // camera response of the images they were cut from. With this set, a textured face shows its
+  // texture as it is (no sun, sky or shadow on it) and the camera adds no white balance,
+  // exposure, vignetting, tone curve or noise, so a texel comes out as the byte it was. The
+  // simulator's own textured scenes (albedo maps) leave it off.
+  bool textures_are_captured = false;
 };
 // Sun direction for Hong Kong (22.32 N, 114.21 E) at a Unix time (NOAA low-accuracy formulas).
 Vec3 SunDirection(double unix_s, double* elevation_deg = nullptr, double* azimuth_deg = nullptr);

@@ -132,6 +132,7 @@ int RenderMesh(const RenderMeshOptions& opt) {
                          : ParseUtc("2019-05-21T06:00:00Z");
     Look look = CampaignLook(sensors[sid].second, t);
     look.samples_per_pixel = opt.samples_per_pixel;
+    look.textures_are_captured = opt.textures_are_captured;
     const RenderOutput r = RenderImage(tracer, dyn, cam, look, 0.3, opt.seed, n);
     std::vector<uchar> jpg;
     cv::imencode(".jpg", r.image, jpg, {cv::IMWRITE_JPEG_QUALITY, opt.jpeg_quality});

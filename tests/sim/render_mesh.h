@@ -15,6 +15,9 @@ struct RenderMeshOptions {
   std::string out_dir;       // images are written under it with their "file" paths
   int samples_per_pixel = 4;
   int jpeg_quality = 92;
+  // Textured faces show their texture unlit (see Look::textures_are_captured): right for a
+  // reconstruction's textures, cut from photographs. false re-lights them as albedo.
+  bool textures_are_captured = true;
   uint64_t seed = 1;
 };
 

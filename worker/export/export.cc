@@ -122,6 +122,9 @@ absl::StatusOr<ExportSummary> Run(const ExportOptions& options, const ExportInpu
   summary.raw_geometry_bytes = stats->raw_geometry_bytes;
   summary.compression_ratio =
       static_cast<double>(stats->glb_bytes - stats->texture_bytes) / stats->raw_geometry_bytes;
+  summary.compression_ratio_with_textures =
+      static_cast<double>(stats->glb_bytes) /
+      static_cast<double>(stats->raw_geometry_bytes + stats->texture_bytes);
   summary.position_bits = stats->position.bits;
   summary.position_error_bound_m = stats->position.error_bound_m;
   summary.files.push_back({"model.glb", stats->glb_bytes});
@@ -238,6 +241,7 @@ nlohmann::json ExportSummary::ToJson() const {
                         {"texture_bytes", glb_texture_bytes},
                         {"raw_geometry_bytes", raw_geometry_bytes},
                         {"compression_ratio", compression_ratio},
+                        {"compression_ratio_with_textures", compression_ratio_with_textures},
                         {"position_quantization_bits", position_bits},
                         {"max_position_error_m", position_error_bound_m}}},
                       {"seconds", seconds}};

@@ -69,6 +69,8 @@ struct ExportSummary {
   uint64_t glb_texture_bytes = 0;
   uint64_t raw_geometry_bytes = 0;  // same geometry as an uncompressed glb
   double compression_ratio = 0;     // (glb − textures) / raw geometry
+  // glb / (raw geometry + the same JPEG textures): the ratio a user sees on the whole file.
+  double compression_ratio_with_textures = 0;
   int position_bits = 0;
   double position_error_bound_m = 0;  // worst case of the quantisation + float32
   // tiles

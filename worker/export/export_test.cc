@@ -296,6 +296,12 @@ TEST_F(ExportTest, TexturedAndColouredMesh) {
   EXPECT_TRUE(summary->colored);
   EXPECT_GT(summary->glb_texture_bytes, 0u);
   EXPECT_LT(summary->compression_ratio, 0.2);
+  // With the textures on both sides the ratio lies between the geometry's and 1.
+  EXPECT_GT(summary->compression_ratio_with_textures, summary->compression_ratio);
+  EXPECT_LT(summary->compression_ratio_with_textures, 1.0);
+  EXPECT_NEAR(summary->compression_ratio_with_textures,
+              double(summary->glb_bytes) / (summary->raw_geometry_bytes + summary->glb_texture_bytes),
+              1e-12);
   absl::StatusOr<std::vector<uint8_t>> bytes =
       ReadFileBytes((inputs_.output_dir / "model.glb").string());
   absl::StatusOr<DecodedGlb> glb = DecodeGlb(*bytes);
