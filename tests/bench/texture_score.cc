@@ -1,6 +1,6 @@
 // citymesh-texture-score: texture fidelity (issue [E] Must show). Compares images rendered from
 // a reconstruction (citymesh-simulate render) with the real images of the same cameras:
-// luminance SSIM after normalising each image to zero mean and unit σ over its usable pixels
+// luminance SSIM after normalising each image to unit σ and a common mean over its usable pixels
 // (the platform mask), so exposure and the renderer's lighting level do not count, only
 // structure. Prints one JSON object: per image SSIM, median and mean.
 //
@@ -39,24 +39,30 @@ namespace fs = std::filesystem;
 
 namespace {
 
-// Luminance normalised to zero mean and unit σ over `valid`; pixels outside `valid` are set to
-// 0 in both images, so SSIM windows straddling the border compare identical values there.
+// SSIM's dynamic range L in units of the image σ: 255 grey levels over a typical σ of 51.
+constexpr double kRange = 5.0;
+
+// Luminance normalised to unit σ and a mean of L / 2 over `valid` (an 8-bit image remapped to
+// mean 128, σ 51). The mean must not be 0: SSIM's luminance term (2 μx μy + C1) / (μx² + μy² +
+// C1) is meant for non-negative signals, and with zero-mean images it swings from +1 to −1
+// between windows whose local means are ±0.1 σ, which is noise, not structure. Pixels outside
+// `valid` are set to L / 2 in both images, so SSIM windows straddling the border compare
+// identical values there.
 cv::Mat Normalised(const cv::Mat& bgr, const cv::Mat& valid) {
   cv::Mat grey, out;
   cv::cvtColor(bgr, grey, cv::COLOR_BGR2GRAY);
   grey.convertTo(out, CV_64F);
   cv::Scalar mean, sd;
   cv::meanStdDev(out, mean, sd, valid);
-  out = (out - mean[0]) / std::max(sd[0], 1e-6);
-  out.setTo(0, valid == 0);
+  out = (out - mean[0]) / std::max(sd[0], 1e-6) + kRange / 2;
+  out.setTo(kRange / 2, valid == 0);
   return out;
 }
 
-// Mean SSIM (Gaussian window σ 1.5, 11 px) over the pixels of `valid`. The constants are 8-bit
-// SSIM's (0.01·L)², (0.03·L)² with L = 255 grey levels expressed in units of a typical image σ of
-// 51 grey levels (L = 5), so flat regions behave as in ordinary SSIM.
+// Mean SSIM (Gaussian window σ 1.5, 11 px) over the pixels of `valid`, with 8-bit SSIM's
+// constants (0.01·L)², (0.03·L)² in the units of Normalised().
 double Ssim(const cv::Mat& x, const cv::Mat& y, const cv::Mat& valid) {
-  const double L = 5.0, c1 = (0.01 * L) * (0.01 * L), c2 = (0.03 * L) * (0.03 * L);
+  const double L = kRange, c1 = (0.01 * L) * (0.01 * L), c2 = (0.03 * L) * (0.03 * L);
   auto blur = [](const cv::Mat& m) {
     cv::Mat out;
     cv::GaussianBlur(m, out, cv::Size(11, 11), 1.5);

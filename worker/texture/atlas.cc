@@ -378,6 +378,165 @@ void LevelSeams(const TextureOptions& options, const dense::TriangleMesh& mesh,
   });
 }
 
+// A seam edge as one chart sees it: mesh vertices a, b, shared with chart `other` across it.
+struct SeamEdge {
+  uint32_t a = 0, b = 0;
+  int other = 0;
+};
+
+// Per chart, its edges to other textured charts (each seam is listed once from each side).
+std::vector<std::vector<SeamEdge>> SeamEdges(const dense::TriangleMesh& mesh,
+                                             const std::vector<std::array<int, 3>>& adj,
+                                             const std::vector<int>& chart_of_face,
+                                             const std::vector<Chart>& charts) {
+  std::vector<std::vector<SeamEdge>> edges(charts.size());
+  for (int f = 0; f < static_cast<int>(mesh.faces.size()); ++f) {
+    const int cf = chart_of_face[f];
+    if (charts[cf].view < 0) continue;
+    for (int e = 0; e < 3; ++e) {
+      const int g = adj[f][e];
+      if (g < 0) continue;
+      const int cg = chart_of_face[g];
+      if (cg == cf || charts[cg].view < 0) continue;
+      edges[cf].push_back({mesh.faces[f][e], mesh.faces[f][(e + 1) % 3], cg});
+    }
+  }
+  return edges;
+}
+
+// Calls visit(texel of chart c, RGB gap other − own in 0..255) at points along chart c's seam
+// edges, about two per texel, reading the patches `patches` (one per chart).
+template <typename Visit>
+void ForEachSeamSample(const std::vector<Chart>& charts, const std::vector<cv::Mat>& patches,
+                       const std::vector<SeamEdge>& edges, size_t c, Visit&& visit) {
+  const Chart& chart = charts[c];
+  for (const SeamEdge& e : edges) {
+    const Chart& other = charts[e.other];
+    const Eigen::Vector2d a = chart.patch_px[chart.local.at(e.a)].cast<double>(),
+                          b = chart.patch_px[chart.local.at(e.b)].cast<double>();
+    const Eigen::Vector2d oa = other.patch_px[other.local.at(e.a)].cast<double>(),
+                          ob = other.patch_px[other.local.at(e.b)].cast<double>();
+    const int n = std::clamp(static_cast<int>(std::ceil(2 * (b - a).norm())), 2, 4096);
+    for (int k = 0; k < n; ++k) {
+      const double t = (k + 0.5) / n;
+      const Eigen::Vector2d p = (1 - t) * a + t * b, q = (1 - t) * oa + t * ob;
+      const Eigen::Vector3f gap =
+          (SampleRgb(patches[e.other], q) - SampleRgb(patches[c], p)) * 255.f;
+      visit(p, gap);
+    }
+  }
+}
+
+// Step 5b (texture.h): local blending at patch borders. Each chart's seam texels are pulled
+// halfway to the other side, and that correction is spread into the chart as a harmonic field
+// that falls to 0 at blend_width_px texels from the seam (successive over-relaxation on the
+// strip). Adding a harmonic field keeps the chart's own gradients: Poisson editing with the
+// chart as guidance.
+void BlendSeams(const TextureOptions& options, const dense::TriangleMesh& mesh,
+                const std::vector<std::array<int, 3>>& adj, const std::vector<int>& chart_of_face,
+                std::vector<Chart>* charts, AtlasSummary* summary) {
+  const std::vector<std::vector<SeamEdge>> edges = SeamEdges(mesh, adj, chart_of_face, *charts);
+  std::vector<cv::Mat> before(charts->size());
+  for (size_t c = 0; c < charts->size(); ++c) before[c] = (*charts)[c].patch.clone();
+  const float max_gap = static_cast<float>(options.max_blend_gap);
+  // The gap at the seams, on the same samples before and after, those that blending treats
+  // (gap ≤ max_blend_gap before; the others are left as they are and would only add noise).
+  std::vector<char> treated;
+  auto seam_rms = [&](const std::vector<cv::Mat>& patches, bool first) {
+    double sum = 0;
+    size_t n = 0, i = 0;
+    for (size_t c = 0; c < charts->size(); ++c) {
+      ForEachSeamSample(*charts, patches, edges[c], c,
+                        [&](const Eigen::Vector2d&, const Eigen::Vector3f& gap) {
+                          if (first) treated.push_back(gap.norm() <= max_gap);
+                          if (treated[i++]) {
+                            sum += gap.squaredNorm();
+                            ++n;
+                          }
+                        });
+    }
+    return n > 0 ? std::sqrt(sum / (3.0 * n)) : 0.0;
+  };
+  summary->blend_rms_before = seam_rms(before, true);
+
+  std::vector<int> changed(charts->size(), 0), left_out(charts->size(), 0);
+  const int width = options.blend_width_px;
+  tbb::parallel_for(size_t{0}, charts->size(), [&](size_t c) {
+    Chart& chart = (*charts)[c];
+    if (chart.view < 0 || edges[c].empty()) return;
+    const int w = chart.patch.cols, h = chart.patch.rows;
+    cv::Mat sum(h, w, CV_32FC3, cv::Scalar::all(0));
+    cv::Mat count(h, w, CV_32F, cv::Scalar(0));
+    ForEachSeamSample(*charts, before, edges[c], c,
+                      [&](const Eigen::Vector2d& p, const Eigen::Vector3f& gap) {
+                        if (gap.norm() > max_gap) {
+                          ++left_out[c];
+                          return;
+                        }
+                        const int x = std::clamp(static_cast<int>(std::floor(p.x())), 0, w - 1);
+                        const int y = std::clamp(static_cast<int>(std::floor(p.y())), 0, h - 1);
+                        sum.at<cv::Vec3f>(y, x) += 0.5f * cv::Vec3f(gap.z(), gap.y(), gap.x());
+                        count.at<float>(y, x) += 1;
+                      });
+    cv::Mat not_seam(h, w, CV_8U, cv::Scalar(255));
+    cv::Mat correction(h, w, CV_32FC3, cv::Scalar::all(0));
+    bool any = false;
+    for (int y = 0; y < h; ++y) {
+      for (int x = 0; x < w; ++x) {
+        const float n = count.at<float>(y, x);
+        if (n <= 0) continue;
+        correction.at<cv::Vec3f>(y, x) = sum.at<cv::Vec3f>(y, x) / n;
+        not_seam.at<uint8_t>(y, x) = 0;
+        any = true;
+      }
+    }
+    if (!any) return;
+    cv::Mat distance;  // to the nearest seam texel
+    cv::distanceTransform(not_seam, distance, cv::DIST_L2, cv::DIST_MASK_PRECISE);
+    std::vector<cv::Point> strip;  // free texels; seam texels fixed, texels ≥ width away fixed at 0
+    for (int y = 0; y < h; ++y) {
+      for (int x = 0; x < w; ++x) {
+        if (not_seam.at<uint8_t>(y, x) && distance.at<float>(y, x) < width) strip.push_back({x, y});
+      }
+    }
+    constexpr float kOmega = 1.8f;
+    const int max_sweeps = 20 * width;
+    for (int sweep = 0; sweep < max_sweeps; ++sweep) {
+      float largest = 0;
+      for (const cv::Point& q : strip) {
+        cv::Vec3f mean(0, 0, 0);
+        int k = 0;
+        for (auto [dx, dy] : {std::pair{1, 0}, {-1, 0}, {0, 1}, {0, -1}}) {
+          const int x = q.x + dx, y = q.y + dy;
+          if (x < 0 || y < 0 || x >= w || y >= h) continue;  // patch border: no flux
+          mean += correction.at<cv::Vec3f>(y, x);
+          ++k;
+        }
+        cv::Vec3f& value = correction.at<cv::Vec3f>(q.y, q.x);
+        const cv::Vec3f step = kOmega * (mean / static_cast<float>(k) - value);
+        value += step;
+        largest = std::max({largest, std::abs(step[0]), std::abs(step[1]), std::abs(step[2])});
+      }
+      if (largest < 0.05f) break;
+    }
+    cv::Mat patch;
+    chart.patch.convertTo(patch, CV_32FC3);
+    patch += correction;
+    patch.convertTo(chart.patch, CV_8UC3);  // saturating
+    cv::Mat diff, per_texel;
+    cv::absdiff(chart.patch, before[c], diff);
+    cv::reduce(diff.reshape(1, h * w), per_texel, 1, cv::REDUCE_MAX);
+    changed[c] = cv::countNonZero(per_texel);
+  });
+  for (size_t c = 0; c < charts->size(); ++c) {
+    summary->blend_texels += changed[c];
+    summary->blend_gaps_left_out += left_out[c];
+  }
+  std::vector<cv::Mat> after(charts->size());
+  for (size_t c = 0; c < charts->size(); ++c) after[c] = (*charts)[c].patch;
+  summary->blend_rms_after = seam_rms(after, false);
+}
+
 // Shelf packing, tallest first, into atlases of at most max_side²; returns the atlas sizes.
 std::vector<std::array<int, 2>> Pack(int max_side, std::vector<Chart>* charts) {
   std::vector<int> order(charts->size());
@@ -445,6 +604,9 @@ absl::StatusOr<exporter::ExportMesh> BuildTexturedMesh(
   }
   if (options.seam_levelling) {
     LevelSeams(options, mesh, views, adj, chart_of_face, &charts, summary);
+  }
+  if (options.seam_blending) {
+    BlendSeams(options, mesh, adj, chart_of_face, &charts, summary);
   }
   const std::vector<std::array<int, 2>> sizes = Pack(options.max_atlas_size_px, &charts);
 

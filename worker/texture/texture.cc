@@ -54,6 +54,11 @@ nlohmann::json MeshJson(const MeshTextureSummary& m) {
             {"outliers_left_out", m.atlas.seam_outliers},
             {"rms_before", m.atlas.seam_rms_before},
             {"rms_after", m.atlas.seam_rms_after}}},
+          {"seam_blending",
+           {{"texels", m.atlas.blend_texels},
+            {"gaps_left_out", m.atlas.blend_gaps_left_out},
+            {"rms_before", m.atlas.blend_rms_before},
+            {"rms_after", m.atlas.blend_rms_after}}},
           {"jpeg_bytes", m.atlas.jpeg_bytes},
           {"seconds", m.seconds}};
 }
@@ -71,6 +76,8 @@ absl::Status TextureOptions::Check() const {
   if (max_potts_iterations < 0) return Field("max_potts_iterations", "must be >= 0");
   if (!(photo_consistency_sigma > 0)) return Field("photo_consistency_sigma", "must be > 0");
   if (!(levelling_smoothness > 0)) return Field("levelling_smoothness", "must be > 0");
+  if (blend_width_px < 1 || blend_width_px > 64) return Field("blend_width_px", "must be in 1..64");
+  if (!(max_blend_gap > 0)) return Field("max_blend_gap", "must be > 0");
   if (max_atlas_size_px < 64 || max_atlas_size_px > 16384) {
     return Field("max_atlas_size_px", "must be in 64..16384");
   }

@@ -29,8 +29,14 @@
 //                   levelling_smoothness · Σ_chart edges (g_i − g_j)², solved with Eigen's
 //                   sparse LDLT per channel; the offsets are interpolated over each triangle and
 //                   added to its texels. Seam gaps far above the median (real edges along the
-//                   seam, misregistration) are left out of the fit. No local (Poisson) blending
-//                   at patch borders yet.
+//                   seam, misregistration) are left out of the fit.
+//   5b. blending    local blending at patch borders (Waechter et al. §5.2, second half): along
+//                   every seam both charts are pulled to the mean of the two sides, and the
+//                   pull fades out over blend_width_px texels into each chart as a harmonic
+//                   (Laplace) field. That is Poisson editing with the chart's own gradients as
+//                   guidance: the texture inside keeps its detail, the seam loses its step.
+//                   Gaps above max_blend_gap (a real edge along the seam, misregistration) are
+//                   not blended, for the same reason as in levelling.
 //   6. atlases      charts shelf-packed into atlases of at most max_atlas_size_px², as many as
 //                   needed, JPEG-encoded. Faces no image sees get a flat colour (their textured
 //                   neighbours', spread over the mesh) from small solid charts.
@@ -83,6 +89,9 @@ struct TextureOptions {
   double photo_consistency_sigma = 0.1;
   bool seam_levelling = true;
   double levelling_smoothness = 10.0;  // weight of the within-chart smoothness (1/λ of Waechter)
+  bool seam_blending = true;
+  int blend_width_px = 8;       // texels over which the seam correction fades out
+  double max_blend_gap = 40.0;  // RGB distance (0..255 units) above which a seam stays as it is
   int max_atlas_size_px = 8192;        // atlases are at most this wide and high
   int padding_px = 4;                  // real image texels around every chart
   int jpeg_quality = 90;
@@ -145,6 +154,11 @@ struct AtlasSummary {
   int seam_vertices = 0;  // (vertex, chart) pairs with a levelling constraint
   int seam_outliers = 0;  // seam constraints left out as real edges (atlas.cc LevelSeams)
   double seam_rms_before = 0, seam_rms_after = 0;  // colour gap at seams, 0..255 units
+  // Step 5b, measured on the charts' texels along the seams (after levelling → after blending),
+  // on the seam samples with gaps ≤ max_blend_gap.
+  int blend_texels = 0;         // texels changed by blending
+  int blend_gaps_left_out = 0;  // seam samples above max_blend_gap
+  double blend_rms_before = 0, blend_rms_after = 0;
   uint64_t jpeg_bytes = 0;
 };
 // Steps 4–6: the textured mesh (vertices and faces of `mesh`, corner UVs, atlases).

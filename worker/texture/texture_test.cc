@@ -284,17 +284,26 @@ TEST(RejectInconsistentCandidates, DropsTheOddColourOut) {
   }
 }
 
-TEST(BuildTexturedMesh, SeamLevellingEqualisesTwoExposures) {
-  // A wall (x = 0 plane, facing +x) seen by two cameras with different exposures; the left half
-  // is forced onto view 0 (bright), the right half onto view 1 (dark).
+// A 2 m wall (x = 0 plane, facing +x, 10 × 10 quads) and two cameras 4 m in front of its left
+// and right halves whose images are flat grey at `left_grey` and `right_grey`.
+dense::TriangleMesh TwoViewWall(double left_grey, double right_grey,
+                                std::vector<TextureView>* views) {
   dense::TriangleMesh mesh;
   AddGrid(&mesh, {0, -1, -1}, {0, 2, 0}, {0, 0, 2}, 10);
   for (auto& f : mesh.faces) {
     const Eigen::Vector3d a = mesh.vertices[f[0]], b = mesh.vertices[f[1]], c = mesh.vertices[f[2]];
     if ((b - a).cross(c - a).x() < 0) std::swap(f[1], f[2]);
   }
-  std::vector<TextureView> views = {Camera({4, -0.5, 0}, {0, -0.5, 0}, cv::Scalar::all(200)),
-                                    Camera({4, 0.5, 0}, {0, 0.5, 0}, cv::Scalar::all(100))};
+  *views = {Camera({4, -0.5, 0}, {0, -0.5, 0}, cv::Scalar::all(left_grey)),
+            Camera({4, 0.5, 0}, {0, 0.5, 0}, cv::Scalar::all(right_grey))};
+  return mesh;
+}
+
+TEST(BuildTexturedMesh, SeamLevellingEqualisesTwoExposures) {
+  // A wall (x = 0 plane, facing +x) seen by two cameras with different exposures; the left half
+  // is forced onto view 0 (bright), the right half onto view 1 (dark).
+  std::vector<TextureView> views;
+  const dense::TriangleMesh mesh = TwoViewWall(200, 100, &views);
   TextureOptions options;
   options.min_texel_size_m = 0;
   const auto adj = FaceAdjacency(mesh);
@@ -331,6 +340,54 @@ TEST(BuildTexturedMesh, SeamLevellingEqualisesTwoExposures) {
   }
 }
 
+TEST(BuildTexturedMesh, SeamBlendingMeetsInTheMiddleAndLeavesTheInteriorAlone) {
+  // The wall of the test above, two views 40 grey levels apart, levelling off: only the local
+  // blending acts. 100 texels per metre, so blend_width_px 30 reaches 0.3 m into each chart.
+  std::vector<TextureView> views;
+  const dense::TriangleMesh mesh = TwoViewWall(200, 160, &views);
+  TextureOptions options;
+  options.min_texel_size_m = 0;
+  options.seam_levelling = false;
+  options.blend_width_px = 30;
+  options.max_blend_gap = 100;
+  const auto adj = FaceAdjacency(mesh);
+  const auto candidates = FaceCandidates(options, mesh, views);
+  Labelling labels;
+  for (size_t f = 0; f < mesh.faces.size(); ++f) {
+    labels.view.push_back(Centroid(mesh, f).y() < 0 ? 0 : 1);
+  }
+  AtlasSummary summary;
+  absl::StatusOr<exporter::ExportMesh> t =
+      BuildTexturedMesh(options, 0, mesh, views, adj, candidates, labels, &summary);
+  ASSERT_TRUE(t.ok()) << t.status();
+  std::printf("seam gap rms %.1f -> %.1f, %d texels changed\n", summary.blend_rms_before,
+              summary.blend_rms_after, summary.blend_texels);
+  EXPECT_NEAR(summary.blend_rms_before, 40, 2);
+  EXPECT_LT(summary.blend_rms_after, 5);
+  EXPECT_GT(summary.blend_texels, 2 * 200 * 20);  // both sides, most of the strip
+  EXPECT_EQ(summary.blend_gaps_left_out, 0);
+  const std::vector<cv::Mat> atlases = Decode(*t);
+  for (int f = 0; f < static_cast<int>(mesh.faces.size()); ++f) {
+    const double y = Centroid(mesh, f).y(), grey = AtlasColour(*t, atlases, f).mean();
+    const double own = labels.view[f] == 0 ? 200 : 160;
+    if (std::abs(y) > 0.35) {
+      EXPECT_NEAR(grey, own, 3) << "face " << f << " is beyond the blend strip";
+    } else if (std::abs(y) < 0.15) {
+      // Pulled towards the mean 180 (by about 11-16 levels at 7-13 texels from the seam).
+      EXPECT_NEAR(grey, 180, 13) << "face " << f;
+      EXPECT_GT(std::abs(grey - own), 6) << "face " << f;
+    }
+  }
+
+  // A gap above max_blend_gap is a real edge: nothing is blended.
+  options.max_blend_gap = 30;
+  t = BuildTexturedMesh(options, 0, mesh, views, adj, candidates, labels, &summary);
+  ASSERT_TRUE(t.ok()) << t.status();
+  EXPECT_EQ(summary.blend_texels, 0);
+  EXPECT_GT(summary.blend_gaps_left_out, 100);
+  EXPECT_NEAR(summary.blend_rms_after, summary.blend_rms_before, 1e-9);
+}
+
 TEST(ObjRoundTrip, TexturedMeshSurvivesWriteObjAndReadObj) {
   dense::TriangleMesh mesh = Cube(2);
   std::vector<TextureView> views = {Camera({6, 0, 0}, {0, 0, 0}, cv::Scalar(0, 0, 255))};
@@ -362,6 +419,12 @@ TEST(TextureOptions, CheckNamesTheField) {
   EXPECT_TRUE(o.Check().ok());
   o.max_atlas_size_px = 10;
   EXPECT_NE(o.Check().message().find("max_atlas_size_px"), std::string::npos);
+  o = TextureOptions();
+  o.blend_width_px = 0;
+  EXPECT_NE(o.Check().message().find("blend_width_px"), std::string::npos);
+  o = TextureOptions();
+  o.max_blend_gap = std::nan("");
+  EXPECT_NE(o.Check().message().find("max_blend_gap"), std::string::npos);
 }
 
 }  // namespace
