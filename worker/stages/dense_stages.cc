@@ -100,10 +100,13 @@ absl::StatusOr<nlohmann::json> RunDenseStage(const core::StageContext& context) 
           .Read("max_triangulation_angle_deg", &options.max_triangulation_angle_deg)
           .Read("max_gsd_ratio", &options.max_gsd_ratio)
           .Read("min_agreeing_views", &options.min_agreeing_views)
+          .Read("min_agreeing_views_terrestrial", &options.min_agreeing_views_terrestrial)
           .Read("num_paths", &options.sgm.num_paths)
           .Read("p1", &options.sgm.p1)
           .Read("p2", &options.sgm.p2)
           .Read("max_disparities", &options.rectify.max_disparities)
+          .Read("disparity_margin", &options.rectify.disparity_margin)
+          .Read("sweep_depth_margin", &options.sweep.depth_margin)
           .Finish();
   if (!read.ok()) return read;
   if (absl::Status s = options.Check(); !s.ok()) return absl::InvalidArgumentError(s.message());

@@ -142,6 +142,9 @@ absl::Status DenseOptions::Check() const {
   }
   if (!(same_platform_group_bonus > 0)) return Bad("same_platform_group_bonus", "must be > 0");
   if (min_agreeing_views < 1) return Bad("min_agreeing_views", "must be >= 1");
+  if (min_agreeing_views_terrestrial < 1) {
+    return Bad("min_agreeing_views_terrestrial", "must be >= 1");
+  }
   if (!(agreement_sigma > 0)) return Bad("agreement_sigma", "must be > 0");
   if (!(agreement_relative >= 0 && agreement_relative < 1)) {
     return Bad("agreement_relative", "must be in [0, 1)");
@@ -544,7 +547,10 @@ absl::StatusOr<DenseSummary> RunDense(const DenseOptions& options, const DenseIn
       map.depth = cv::Mat(grid.height, grid.width, CV_32F, cv::Scalar(0));
       map.sigma = cv::Mat(grid.height, grid.width, CV_32F, cv::Scalar(0));
       const int required =
-          std::min<int>(options.min_agreeing_views, static_cast<int>(depths.size()));
+          std::min<int>(platforms[r] == api::Platform::kAerial
+                            ? options.min_agreeing_views
+                            : options.min_agreeing_views_terrestrial,
+                        static_cast<int>(depths.size()));
       std::vector<double> gsd;
       if (!depths.empty()) {
         std::vector<std::pair<double, double>> values;  // depth, σ

@@ -59,8 +59,17 @@ struct DenseOptions {
   double same_platform_group_bonus = 1.5;
   // A pixel keeps its depth when at least min(min_agreeing_views, neighbours matched) of the
   // per-neighbour depths agree with their median within max(agreement_sigma·σ,
-  // agreement_relative·depth).
+  // agreement_relative·depth). min_agreeing_views holds for aerial references,
+  // min_agreeing_views_terrestrial for MMS and backpack ones: street-level neighbours overlap
+  // the reference only in part (a side camera 3 m further on shares half its width, a sidewalk
+  // 4 m away sits at the edge of every pair's range), so most pixels are seen by one pair only.
+  // The fuse stage still requires each point to agree with another depth map
+  // (FuseOptions::min_consistent_views), so a point always rests on two independent depth maps.
+  // Measured on tiny7b (fuse and mesh defaults): terrestrial 1 instead of 2 gave MMS 50 k → 132 k
+  // points and LiDAR→mesh means alley 3.85 → 1.91 m, facade 4.09 → 2.22 m (both 1 for aerial
+  // too: aerial median error 78 → 98 mm, which is why aerial keeps 2).
   int min_agreeing_views = 2;
+  int min_agreeing_views_terrestrial = 1;
   double agreement_sigma = 3.0;
   double agreement_relative = 0.01;
   // Matcher per pair: kRectified = rectification + SGM only (pairs with the baseline within

@@ -208,6 +208,44 @@ TEST(Dense, DepthMapsOfASyntheticBlock) {
   fs::remove_all(b.root);
 }
 
+TEST(Dense, TerrestrialReferencesKeepPixelsThatOnePairSees) {
+  // The synthetic block is a backpack block: min_agreeing_views_terrestrial rules it, and
+  // min_agreeing_views (aerial) does not.
+  const SyntheticBlock b = MakeBlock("agree");
+  RecordingProgress progress;
+  DenseOptions options;
+  options.max_image_size_px = 240;  // half size, to keep the test quick
+  auto valid = [&](const DenseOptions& o, const std::string& out) {
+    absl::StatusOr<DenseSummary> summary = RunDense(o, Inputs(b, out), progress);
+    EXPECT_TRUE(summary.ok()) << summary.status();
+    std::vector<double> v;
+    if (summary.ok()) {
+      for (const DenseImageSummary& im : summary->per_image) v.push_back(im.valid_fraction);
+    }
+    return v;
+  };
+  const std::vector<double> one = valid(options, "one");
+  DenseOptions two_pairs = options;
+  two_pairs.min_agreeing_views_terrestrial = 2;
+  const std::vector<double> two = valid(two_pairs, "two");
+  DenseOptions strict_aerial = options;
+  strict_aerial.min_agreeing_views = 3;
+  const std::vector<double> aerial3 = valid(strict_aerial, "aerial3");
+  ASSERT_EQ(one.size(), 4u);
+  ASSERT_EQ(two.size(), 4u);
+  double sum_one = 0, sum_two = 0;
+  for (size_t i = 0; i < 4; ++i) {
+    std::cout << b.block.images[i].file << " valid with 1 pair " << one[i] << ", with 2 pairs "
+              << two[i] << "\n";
+    EXPECT_GE(one[i], two[i]) << i;
+    sum_one += one[i];
+    sum_two += two[i];
+  }
+  EXPECT_GT(sum_one, sum_two + 0.2);  // measured: +0.44 over the four images
+  EXPECT_EQ(aerial3, one);
+  fs::remove_all(b.root);
+}
+
 TEST(Dense, TaskSplitAndErrors) {
   SyntheticBlock b = MakeBlock("split");
   RecordingProgress progress;
@@ -254,6 +292,9 @@ TEST(Dense, CheckNamesTheField) {
   o = DenseOptions();
   o.rectify.min_points = 0;
   EXPECT_NE(o.Check().message().find("rectify.min_points"), std::string::npos);
+  o = DenseOptions();
+  o.min_agreeing_views_terrestrial = 0;
+  EXPECT_NE(o.Check().message().find("min_agreeing_views_terrestrial"), std::string::npos);
   o = DenseOptions();
   o.max_image_size_px = 10;
   EXPECT_NE(o.Check().message().find("max_image_size_px"), std::string::npos);
