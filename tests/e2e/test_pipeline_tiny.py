@@ -223,6 +223,53 @@ class PipelineTinyTest(unittest.TestCase):
         self.assertEqual(gltf["images"][0]["mimeType"], "image/jpeg")
         self.assertIn("baseColorTexture", gltf["materials"][0]["pbrMetallicRoughness"])
 
+    def test_textured_model_looks_like_the_photos(self):
+        """model.obj and the grey mesh.ply rendered from the true poses of four MMS side images
+        (citymesh-simulate render, textures as captured) and compared with the photos
+        (citymesh-texture-score: luminance SSIM at 1/4 resolution where the mesh is right).
+        The images are in the job, so this guards the texture's mapping (UVs, atlases, views,
+        levelling); fidelity on withheld images is tests/bench/bench_texture.sh."""
+        with open(os.path.join(BLOCK, "truth", "cameras.json")) as f:
+            truth = json.load(f)
+        with open(os.path.join(self.out, "sfm", "origin.json")) as f:
+            origin = json.load(f)["origin"]
+        wanted = {"images/mms/0003_left.jpg", "images/mms/0003_right.jpg",
+                  "images/mms/0005_left.jpg", "images/mms/0005_right.jpg"}
+        images = [dict(im) for im in truth["images"] if im["file"] in wanted]
+        self.assertEqual(len(images), 4)
+        for im in images:
+            im["center"] = [im["center"][k] - origin[k] for k in range(3)]
+        work = tempfile.mkdtemp(prefix="citymesh-e2e-texture-")
+        try:
+            cams = os.path.join(work, "cams.json")
+            with open(cams, "w") as f:
+                json.dump({"sensors": truth["sensors"], "images": images}, f)
+            scores = {}
+            for kind, mesh in (("textured", "model.obj"), ("grey", "mesh.ply")):
+                subprocess.run([os.path.join(BIN, "citymesh-simulate"), "render", "--mesh",
+                                os.path.join(self.out, mesh), "--cameras", cams, "--out",
+                                os.path.join(work, kind)], check=True, capture_output=True,
+                               timeout=300)
+                scores[kind] = json.loads(subprocess.run(
+                    [os.path.join(BIN, "citymesh-texture-score"), "--block", BLOCK,
+                     "--cameras", cams, "--rendered", os.path.join(work, kind),
+                     "--coverage-mesh", os.path.join(self.out, "mesh.ply"),
+                     "--truth-mesh", os.path.join(BLOCK, "truth", "mesh.ply"),
+                     "--origin", os.path.join(self.out, "sfm", "origin.json"),
+                     "--reduce", "4", "--min-covered", "0.02"],
+                    check=True, capture_output=True, text=True, timeout=300).stdout)
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+        print(json.dumps({"texture_fidelity_in_job_views": {
+            k: {"median": v["ssim_median"], "scored": v["scored_images"]}
+            for k, v in scores.items()}}))
+        # Regression guards: tiny7b in session 16 gave about 0.85-0.9 textured, 0.0-0.07 grey
+        # (withheld views); a texture pasted from the wrong views scores about 0.08.
+        self.assertGreaterEqual(scores["textured"]["scored_images"], 2, scores)
+        self.assertGreater(scores["textured"]["ssim_median"], 0.6, scores)
+        self.assertGreater(scores["textured"]["ssim_median"],
+                           scores["grey"]["ssim_median"] + 0.3, scores)
+
     def test_dense_cloud_and_mesh_against_truth(self):
         self.assertIsNotNone(self.dense_score, self.log[-4000:])
         cloud, mesh = self.dense_score["cloud"], self.dense_score["mesh"]
