@@ -107,6 +107,9 @@ absl::StatusOr<nlohmann::json> RunDenseStage(const core::StageContext& context) 
           .Read("max_disparities", &options.rectify.max_disparities)
           .Read("disparity_margin", &options.rectify.disparity_margin)
           .Read("sweep_depth_margin", &options.sweep.depth_margin)
+          .Read("ground_pass", &options.ground_pass)
+          .Read("ground_radius_m", &options.ground_radius_m)
+          .Read("ground_search_px", &options.rectify.ground_search_px)
           .Finish();
   if (!read.ok()) return read;
   if (absl::Status s = options.Check(); !s.ok()) return absl::InvalidArgumentError(s.message());

@@ -142,6 +142,7 @@ absl::Status DenseOptions::Check() const {
   }
   if (!(same_platform_group_bonus > 0)) return Bad("same_platform_group_bonus", "must be > 0");
   if (min_agreeing_views < 1) return Bad("min_agreeing_views", "must be >= 1");
+  if (!(ground_radius_m > 0)) return Bad("ground_radius_m", "must be > 0");
   if (min_agreeing_views_terrestrial < 1) {
     return Bad("min_agreeing_views_terrestrial", "must be >= 1");
   }
@@ -172,6 +173,9 @@ nlohmann::json DenseSummary::ToJson() const {
                     {"skipped", s.skipped},
                     {"matchers", s.matchers},
                     {"pair_valid_fractions", s.pair_valid_fractions},
+                    {"pair_ground_fractions", s.pair_ground_fractions},
+                    {"ground_height_m", s.ground_height_m ? nlohmann::json(*s.ground_height_m)
+                                                          : nlohmann::json(nullptr)},
                     {"valid_fraction", s.valid_fraction},
                     {"gsd_m", s.gsd_m},
                     {"seconds", s.seconds}});
@@ -226,6 +230,25 @@ absl::StatusOr<sfm::Intrinsics> IntrinsicsFromColmap(const sfm::ColmapCamera& ca
         absl::StrCat("camera ", camera.id, ": unsupported model ", m));
   }
   return k;
+}
+
+std::optional<double> GroundHeight(std::vector<double> heights) {
+  constexpr double kBand = 0.25;
+  constexpr size_t kMinPoints = 8;
+  if (heights.size() < kMinPoints) return std::nullopt;
+  std::sort(heights.begin(), heights.end());
+  // The densest window of width kBand, by two pointers over the sorted heights (the same as
+  // every bin grid at once); ties go to the lower window, the ground being below the walls.
+  size_t best_lo = 0, best_n = 0;
+  for (size_t lo = 0, hi = 0; lo < heights.size(); ++lo) {
+    while (hi < heights.size() && heights[hi] < heights[lo] + kBand) ++hi;
+    if (hi - lo > best_n) {
+      best_n = hi - lo;
+      best_lo = lo;
+    }
+  }
+  if (best_n < kMinPoints) return std::nullopt;
+  return heights[best_lo + best_n / 2];
 }
 
 std::vector<int> DenseNeighbors(const DenseOptions& options, const sfm::ColmapModel& model,
@@ -463,6 +486,22 @@ absl::StatusOr<DenseSummary> RunDense(const DenseOptions& options, const DenseIn
           LoadView(block, *block_images[r], full, poses[r], scale, inputs.dataset_dir,
                    /*want_color=*/true, inputs.colour_luts);
       if (!ref.ok()) return ref.status();
+      // The ground under a street-level camera (DenseOptions::ground_pass).
+      std::optional<Eigen::Vector4d> ground;
+      if (options.ground_pass && platforms[r] != api::Platform::kAerial) {
+        const Eigen::Vector3d c = poses[r].center;
+        std::vector<double> heights;
+        for (int p : points_of[r]) {
+          const Eigen::Vector3d& x = model.points[p].xyz;
+          if ((x - c).head<2>().norm() <= options.ground_radius_m && x.z() < c.z() - 0.5) {
+            heights.push_back(x.z());
+          }
+        }
+        if (std::optional<double> z = GroundHeight(heights)) {
+          ground = Eigen::Vector4d(0, 0, 1, -*z);  // z up in the local frame
+          is.ground_height_m = *z;
+        }
+      }
       std::vector<int> neighbors;
       if (!inputs.selected_images) {
         neighbors = DenseNeighbors(options, model, platforms, r);
@@ -511,7 +550,7 @@ absl::StatusOr<DenseSummary> RunDense(const DenseOptions& options, const DenseIn
         absl::StatusOr<PairDepth> pair = absl::UnknownError("not matched");
         if (!sweep) {
           pair = MatchPair(options.rectify, options.sgm, ref->view, ref->grey, ref->mask, src->view,
-                           src->grey, src->mask, grid, shared);
+                           src->grey, src->mask, grid, shared, ground);
           // A pair rectification cannot handle (range beyond the cap, volume too large) may
           // still be matched by the sweep.
           sweep = !pair.ok() && options.matcher == DenseOptions::Matcher::kAuto;
@@ -528,6 +567,7 @@ absl::StatusOr<DenseSummary> RunDense(const DenseOptions& options, const DenseIn
         is.neighbors.push_back(src_im.name);
         is.matchers.push_back(sweep ? "sweep" : "rectified");
         is.pair_valid_fractions.push_back(pair->valid_fraction);
+        is.pair_ground_fractions.push_back(pair->ground_fraction);
         depths.push_back(std::move(*pair));
       }
 

@@ -70,6 +70,14 @@ struct DenseOptions {
   // too: aerial median error 78 → 98 mm, which is why aerial keeps 2).
   int min_agreeing_views = 2;
   int min_agreeing_views_terrestrial = 1;
+  // Street-level references (MMS, backpack) also match against the ground plane under the
+  // camera (rectify.h, ground pass). Its height is the densest 0.25 m band of the heights of the
+  // sparse points the reference sees within ground_radius_m (horizontally) and more than 0.5 m
+  // below it, refined by the median inside the band: walls spread their points over their
+  // height, the ground stacks them in one band, and a percentile was pulled metres down by a
+  // few stray points. With fewer than 8 points in the band there is no ground pass.
+  bool ground_pass = true;
+  double ground_radius_m = 20.0;
   double agreement_sigma = 3.0;
   double agreement_relative = 0.01;
   // Matcher per pair: kRectified = rectification + SGM only (pairs with the baseline within
@@ -112,6 +120,8 @@ struct DenseImageSummary {
   // the grid's usable pixels that pair gave a depth (before the merge).
   std::vector<std::string> matchers;
   std::vector<double> pair_valid_fractions;
+  std::vector<double> pair_ground_fractions;  // of those, from the ground pass
+  std::optional<double> ground_height_m;      // the ground plane's z, when it had one
   double valid_fraction = 0;
   double gsd_m = 0;
   double seconds = 0;
@@ -141,6 +151,12 @@ struct DenseSummary {
 // platform per model image (same order). Returns model image indices.
 std::vector<int> DenseNeighbors(const DenseOptions& options, const sfm::ColmapModel& model,
                                 const std::vector<api::Platform>& platforms, int ref);
+
+// The ground height from the heights of sparse points below a street-level camera
+// (DenseOptions::ground_pass): the densest window 0.25 m high (any position, so a ground on a
+// bin edge is not split), refined by the median inside it; nullopt with fewer than 8 points
+// in that window.
+std::optional<double> GroundHeight(std::vector<double> heights);
 
 // Intrinsics of a COLMAP camera (FULL_OPENCV, OPENCV, PINHOLE, SIMPLE_PINHOLE, SIMPLE_RADIAL,
 // RADIAL); InvalidArgument for other models or non-zero k4..k6.

@@ -246,6 +246,20 @@ TEST(Dense, TerrestrialReferencesKeepPixelsThatOnePairSees) {
   fs::remove_all(b.root);
 }
 
+TEST(Dense, GroundHeightIsTheDensestBandNotAPercentile) {
+  // tiny7b's MMS 0005_right, in short: the ground at −2.4 m, wall points from −2 m up, and a few
+  // stray points metres below (the 10th percentile of these is −4.3 m).
+  std::vector<double> heights = {-5.6, -5.2, -4.7, -4.5, -4.3, -3.7, -3.5, -3.2, -3.0};
+  for (int k = 0; k < 20; ++k) heights.push_back(-2.5 + 0.01 * k);   // the ground band
+  for (int k = 0; k < 15; ++k) heights.push_back(-2.0 + 0.1 * k);    // a wall
+  const std::optional<double> z = GroundHeight(heights);
+  ASSERT_TRUE(z.has_value());
+  EXPECT_NEAR(*z, -2.4, 0.06);
+  // Too few points in any band: no ground.
+  EXPECT_FALSE(GroundHeight({-3.0, -2.5, -2.0, -1.5, -1.0, -0.9, -0.8}).has_value());
+  EXPECT_FALSE(GroundHeight({}).has_value());
+}
+
 TEST(Dense, TaskSplitAndErrors) {
   SyntheticBlock b = MakeBlock("split");
   RecordingProgress progress;

@@ -110,6 +110,9 @@ absl::Status RectifyOptions::Check() const {
     return absl::InvalidArgumentError("min_baseline_view_angle_deg: must be in [0, 90)");
   }
   if (!(max_area_factor >= 1)) return absl::InvalidArgumentError("max_area_factor: must be >= 1");
+  if (ground_search_px < 8 || ground_search_px > 128) {
+    return absl::InvalidArgumentError("ground_search_px: must be in 8..128");
+  }
   if (!(max_rectified_half_fov_deg > 10 && max_rectified_half_fov_deg < 85)) {
     return absl::InvalidArgumentError("max_rectified_half_fov_deg: must be in (10, 85)");
   }
@@ -250,12 +253,97 @@ absl::StatusOr<Rectification> ComputeRectification(
   return rect;
 }
 
+namespace {
+
+// The ground pass of MatchPair (RectifyOptions::ground_search_px). In SGM coordinates (the
+// first pass's disparities d, rectified source x = x_ref − d), the plane's disparity at a
+// reference pixel is g(x, y). The source is resampled so that S'(x, y) = S(x − g(x, y) + h, y),
+// h = ground_search_px, and SGM searches d' ∈ [0, 2h) on (reference, S'): a pixel on the plane
+// matches at d' = h wherever its row is. The match x − d' in S' is x − d' − g(x − d') + h in S,
+// so d = d' + g(x − d') − h. Pixels the first pass left invalid take the ground pass's
+// disparity; `from_ground` marks them.
+absl::Status GroundPass(const RectifyOptions& options, const SgmOptions& first,
+                        const Rectification& rect, const StereoView& ref, const StereoView& src,
+                        const cv::Mat& src_image, const cv::Mat& src_mask,
+                        const cv::Mat& ref_rect, const cv::Mat& ref_ok,
+                        const Eigen::Vector4d& plane, cv::Mat* disp, cv::Mat* sig,
+                        cv::Mat* from_ground) {
+  const int w = rect.size.width, h = rect.size.height, half = options.ground_search_px;
+  const Eigen::Matrix3d world_from_rect =
+      ref.pose.world_from_cam * rect.rect_from_ref.transpose();
+  const Eigen::Vector3d n = plane.head<3>();
+  const double side = n.dot(ref.pose.center) + plane[3];  // the camera's signed height
+  const double fb = rect.f * rect.baseline_m;
+  cv::Mat g(h, w, CV_32F, cv::Scalar(-1e9f));  // plane disparity; −1e9 = the ray misses it
+  cv::Mat map_x(h, w, CV_32F), map_y(h, w, CV_32F);
+  cv::Mat ok = ref_ok.clone();
+  for (int y = 0; y < h; ++y) {
+    for (int x = 0; x < w; ++x) {
+      const Eigen::Vector3d ray = world_from_rect * Eigen::Vector3d((x + 0.5 - rect.cx_ref) / rect.f,
+                                                                    (y + 0.5 - rect.cy) / rect.f, 1);
+      const double t = -side / n.dot(ray);  // rectified depth: the ray's z is 1
+      map_y.at<float>(y, x) = static_cast<float>(y);
+      // Only the plane in front, and not so far that its disparity is below one pixel.
+      if (!(t > 0) || fb / t < 1) {
+        map_x.at<float>(y, x) = -1;
+        ok.at<uint8_t>(y, x) = 0;
+        continue;
+      }
+      const double d = fb / t - rect.min_disparity_px;
+      g.at<float>(y, x) = static_cast<float>(d);
+      map_x.at<float>(y, x) = static_cast<float>(x - d + half);
+    }
+  }
+  // S' through the composed maps (source image → rectified source → warped), one resampling.
+  cv::Mat warp_x, warp_y, src_warped, src_ok;
+  cv::remap(rect.src_map_x, warp_x, map_x, map_y, cv::INTER_LINEAR, cv::BORDER_CONSTANT,
+            cv::Scalar(-1));
+  cv::remap(rect.src_map_y, warp_y, map_x, map_y, cv::INTER_LINEAR, cv::BORDER_CONSTANT,
+            cv::Scalar(-1));
+  cv::remap(src_image, src_warped, warp_x, warp_y, cv::INTER_LINEAR, cv::BORDER_CONSTANT,
+            cv::Scalar(0));
+  cv::remap(Usable(src_mask, src_image.size()), src_ok, warp_x, warp_y, cv::INTER_LINEAR,
+            cv::BORDER_CONSTANT, cv::Scalar(0));
+  src_ok = src_ok == 255;
+  SgmOptions sgm = first;
+  sgm.min_disparity_px = 0;
+  sgm.num_disparities = 2 * half;
+  absl::StatusOr<SgmResult> second = ComputeSgm(sgm, ref_rect, src_warped, ok, src_ok);
+  if (!second.ok()) return second.status();
+  for (int y = 0; y < h; ++y) {
+    const float* gr = g.ptr<float>(y);
+    for (int x = 0; x < w; ++x) {
+      if (disp->at<float>(y, x) >= 0) continue;  // the first pass has it
+      const float dp = second->disparity.at<float>(y, x);
+      if (dp < 0) continue;
+      // g at the matched position x − d' (linear between its neighbours), and its slope.
+      const float xs = static_cast<float>(x) - dp;
+      const int x0 = static_cast<int>(std::floor(xs));
+      if (x0 < 1 || x0 + 1 >= w || gr[x0] < -1e8f || gr[x0 + 1] < -1e8f || gr[x0 - 1] < -1e8f) {
+        continue;
+      }
+      const float a = xs - x0;
+      const float gx = (1 - a) * gr[x0] + a * gr[x0 + 1];
+      const float slope = gr[x0 + 1] - gr[x0];
+      const float d = dp + gx - half;
+      if (!(d >= 0)) continue;
+      disp->at<float>(y, x) = d;
+      sig->at<float>(y, x) = second->sigma_px.at<float>(y, x) * std::abs(1 - slope);
+      from_ground->at<uint8_t>(y, x) = 1;
+    }
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
 absl::StatusOr<PairDepth> MatchPair(const RectifyOptions& rectify_options,
                                     const SgmOptions& sgm_options, const StereoView& ref,
                                     const cv::Mat& ref_image, const cv::Mat& ref_mask,
                                     const StereoView& src, const cv::Mat& src_image,
                                     const cv::Mat& src_mask, const PinholeGrid& grid,
-                                    const std::vector<Eigen::Vector3d>& points_world) {
+                                    const std::vector<Eigen::Vector3d>& points_world,
+                                    const std::optional<Eigen::Vector4d>& ground_plane) {
   const auto start = std::chrono::steady_clock::now();
   for (const auto& [view, image, mask, name] :
        {std::tuple{&ref, &ref_image, &ref_mask, "reference"},
@@ -295,6 +383,13 @@ absl::StatusOr<PairDepth> MatchPair(const RectifyOptions& rectify_options,
   sgm.fill_holes = false;  // filled values are guesses, not measurements
   absl::StatusOr<SgmResult> match = ComputeSgm(sgm, ref_rect, src_rect, ref_ok, src_ok);
   if (!match.ok()) return match.status();
+  cv::Mat disp = match->disparity, sig = match->sigma_px;
+  cv::Mat from_ground(disp.size(), CV_8U, cv::Scalar(0));
+  if (ground_plane) {
+    absl::Status s = GroundPass(rectify_options, sgm, *rect, ref, src, src_image, src_mask,
+                                ref_rect, ref_ok, *ground_plane, &disp, &sig, &from_ground);
+    if (!s.ok()) return s;
+  }
 
   // Grid pixels whose reference pixel is masked (or outside the image) get no depth.
   cv::Mat ux, uy, grid_ok;
@@ -308,10 +403,9 @@ absl::StatusOr<PairDepth> MatchPair(const RectifyOptions& rectify_options,
   out.depth = cv::Mat(grid.height, grid.width, CV_32F, cv::Scalar(0));
   out.sigma = cv::Mat(grid.height, grid.width, CV_32F, cv::Scalar(0));
   out.disparity_sigma_px = cv::Mat(grid.height, grid.width, CV_32F, cv::Scalar(0));
-  const cv::Mat& disp = match->disparity;
-  const cv::Mat& sig = match->sigma_px;
   const double f = rect->f, fb = rect->f * rect->baseline_m;
-  int usable = 0, valid = 0;
+  int usable = 0, valid = 0, ground = 0;
+  cv::Mat grid_from_ground(grid.height, grid.width, CV_8U, cv::Scalar(0));
   cv::parallel_for_(cv::Range(0, grid.height), [&](const cv::Range& range) {
     for (int i = range.start; i < range.end; ++i) {
       for (int j = 0; j < grid.width; ++j) {
@@ -346,6 +440,8 @@ absl::StatusOr<PairDepth> MatchPair(const RectifyOptions& rectify_options,
         out.depth.at<float>(i, j) = static_cast<float>(depth);
         out.sigma.at<float>(i, j) = static_cast<float>(z_rect * z_rect / fb * sd / r.z());
         out.disparity_sigma_px.at<float>(i, j) = static_cast<float>(sd);
+        grid_from_ground.at<uint8_t>(i, j) =
+            from_ground.at<uint8_t>(std::lround(y), std::lround(x));
       }
     }
   });
@@ -353,10 +449,14 @@ absl::StatusOr<PairDepth> MatchPair(const RectifyOptions& rectify_options,
     for (int j = 0; j < grid.width; ++j) {
       if (grid_ok.at<uint8_t>(i, j) != 255) continue;
       ++usable;
-      if (out.depth.at<float>(i, j) > 0) ++valid;
+      if (out.depth.at<float>(i, j) > 0) {
+        ++valid;
+        ground += grid_from_ground.at<uint8_t>(i, j) != 0;
+      }
     }
   }
   out.valid_fraction = usable > 0 ? double(valid) / usable : 0.0;
+  out.ground_fraction = usable > 0 ? double(ground) / usable : 0.0;
   out.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return out;
 }

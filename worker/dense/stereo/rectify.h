@@ -16,6 +16,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <optional>
 #include <vector>
 
 #include "absl/status/status.h"
@@ -68,6 +69,13 @@ struct RectifyOptions {
   // SGM's volumes (3·W·H·D bytes of the rectified pair) above this → ResourceExhausted, so a
   // task's peak memory stays bounded whatever the poses (issue 5: ≤ 2 GB per dense task).
   double max_sgm_bytes = 1.4e9;
+  // Ground pass (MatchPair with a ground plane): a second SGM on the source image warped by the
+  // plane's disparity, searching ±ground_search_px around it, fills the pixels the first pass
+  // left invalid. SGM's smoothness term assumes fronto-parallel surfaces; a street-level
+  // camera's ground changes disparity by B / h per row (≈ 1.3 px on tiny7b's MMS side
+  // cameras), so every vertical step pays P2 and the sidewalk stays empty. After the warp the
+  // ground is flat in disparity.
+  int ground_search_px = 32;
   absl::Status Check() const;  // names the field and the rule it breaks
 };
 
@@ -96,18 +104,23 @@ struct PairDepth {
   double baseline_m = 0;
   int num_disparities = 0;
   double valid_fraction = 0;  // of the grid's usable pixels
+  double ground_fraction = 0;  // of the grid's usable pixels, depth from the ground pass
   double seconds = 0;
 };
 
 // Rectifies, runs SGM (its min/num_disparities are replaced by the rectification's) and maps
 // the disparities back onto the reference grid: bilinear where the four neighbours agree within
 // 1 px, nearest otherwise. Grey 8-bit images; masks empty or 8-bit with 255 = usable, of the
-// image's size. A grid pixel whose reference pixel is masked never gets a depth.
+// image's size. A grid pixel whose reference pixel is masked never gets a depth. With
+// `ground_plane` (n·X + k = 0 in the world frame, |n| = 1), the ground pass of RectifyOptions
+// runs too.
 absl::StatusOr<PairDepth> MatchPair(const RectifyOptions& rectify_options,
                                     const SgmOptions& sgm_options, const StereoView& ref,
                                     const cv::Mat& ref_image, const cv::Mat& ref_mask,
                                     const StereoView& src, const cv::Mat& src_image,
                                     const cv::Mat& src_mask, const PinholeGrid& grid,
-                                    const std::vector<Eigen::Vector3d>& points_world);
+                                    const std::vector<Eigen::Vector3d>& points_world,
+                                    const std::optional<Eigen::Vector4d>& ground_plane =
+                                        std::nullopt);
 
 }  // namespace citymesh::dense

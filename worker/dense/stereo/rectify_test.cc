@@ -214,5 +214,88 @@ TEST(Rectify, ScaleIntrinsicsKeepsCornerConvention) {
   EXPECT_NEAR(h.fy(), 250, 1e-12);
 }
 
+// A street-level side view: a textured ground 2.2 m below two cameras 3 m apart along the
+// street, a wall 12 m away. The ground's disparity grows by B / h ≈ 1.4 px per row, so SGM's
+// smoothness term fights it; the ground pass matches it flat.
+TEST(Rectify, GroundPassMatchesTheSlantedGround) {
+  testing::TexturedPlane ground;
+  ground.axis_u = Eigen::Vector3d(1, 0, 0);
+  ground.axis_v = Eigen::Vector3d(0, 0, 1);
+  ground.origin = Eigen::Vector3d(-8, 2.2, 0.5);
+  ground.texture = sfm::testing::Texture(1600, 1200, 3, {1.5, 4.0, 12.0});
+  testing::TexturedPlane wall;
+  wall.axis_u = Eigen::Vector3d(1, 0, 0);
+  wall.axis_v = Eigen::Vector3d(0, 1, 0);
+  wall.origin = Eigen::Vector3d(-8, -6, 12);
+  wall.texture = sfm::testing::Texture(1600, 1200, 5, {1.5, 4.0, 12.0});
+  const std::vector<testing::TexturedPlane> planes = {ground, wall};
+  StereoView ref, src;
+  ref.intrinsics = src.intrinsics = Camera(480, 360, 420);
+  ref.pose.center = Eigen::Vector3d(0, 0, 0);
+  src.pose.center = Eigen::Vector3d(3, 0, 0);
+  ref.pose.world_from_cam = LookAt(ref.pose.center, Eigen::Vector3d(0, 1.2, 10));
+  src.pose.world_from_cam = LookAt(src.pose.center, Eigen::Vector3d(3, 1.2, 10));
+  const cv::Mat ref_image = Render(ref.intrinsics, ref.pose, planes);
+  const cv::Mat src_image = Render(src.intrinsics, src.pose, planes);
+  // Sparse points on both planes, so the first pass's range covers the ground too: only the
+  // smoothness term differs between the passes.
+  const std::vector<Eigen::Vector3d> points = testing::PointsSeenByBoth(
+      planes, ref.intrinsics, ref.pose, src.intrinsics, src.pose, 0.5, 0.5);
+  ASSERT_GT(points.size(), 50u);
+  const PinholeGrid grid = PinholeGridOf(ref.intrinsics, 1.0);
+  const Eigen::Vector4d plane(0, 1, 0, -2.2);  // y = 2.2 (y is down in this scene)
+  struct Result {
+    double ground_valid = 0, ground_median_rel = 1, wall_valid = 0, from_ground = 0;
+  };
+  auto run = [&](std::optional<Eigen::Vector4d> with) {
+    absl::StatusOr<PairDepth> d = MatchPair(RectifyOptions(), SgmOptions(), ref, ref_image,
+                                            cv::Mat(), src, src_image, cv::Mat(), grid, points,
+                                            with);
+    EXPECT_TRUE(d.ok()) << d.status();
+    Result r;
+    if (!d.ok()) return r;
+    std::vector<double> rel;
+    int ground_pixels = 0, wall_pixels = 0, wall_valid = 0;
+    for (int i = 0; i < grid.height; ++i) {
+      for (int j = 0; j < grid.width; ++j) {
+        const Eigen::Vector3d ray =
+            ref.pose.world_from_cam *
+            Eigen::Vector3d((j + 0.5 - grid.cx) / grid.fx, (i + 0.5 - grid.cy) / grid.fy, 1);
+        Eigen::Vector3d x;
+        double value;
+        if (!testing::Intersect(planes, ref.pose.center, ray.normalized(), &x, &value)) continue;
+        const double truth = ref.pose.CamFromWorld(x).z();
+        const float z = d->depth.at<float>(i, j);
+        if (std::abs(x.y() - 2.2) < 1e-6) {
+          ++ground_pixels;
+          if (z > 0) rel.push_back(std::abs(z - truth) / truth);
+        } else {
+          ++wall_pixels;
+          wall_valid += z > 0;
+        }
+      }
+    }
+    r.ground_valid = double(rel.size()) / std::max(1, ground_pixels);
+    r.wall_valid = double(wall_valid) / std::max(1, wall_pixels);
+    r.from_ground = d->ground_fraction;
+    if (!rel.empty()) {
+      std::sort(rel.begin(), rel.end());
+      r.ground_median_rel = rel[rel.size() / 2];
+    }
+    return r;
+  };
+  const Result plain = run(std::nullopt), with_ground = run(plane);
+  std::cout << "ground valid " << plain.ground_valid << " -> " << with_ground.ground_valid
+            << " (median rel " << plain.ground_median_rel << " -> "
+            << with_ground.ground_median_rel << "), wall valid " << plain.wall_valid << " -> "
+            << with_ground.wall_valid << ", from the ground pass " << with_ground.from_ground
+            << "\n";
+  EXPECT_EQ(plain.from_ground, 0);
+  EXPECT_GT(with_ground.from_ground, 0.05);
+  EXPECT_GT(with_ground.ground_valid, plain.ground_valid + 0.3);  // measured 0.06 -> 0.55
+  EXPECT_LT(with_ground.ground_median_rel, 0.002);
+  EXPECT_GE(with_ground.wall_valid, plain.wall_valid);  // the first pass's pixels are kept
+}
+
 }  // namespace
 }  // namespace citymesh::dense
