@@ -404,7 +404,7 @@ std::vector<std::vector<SeamEdge>> SeamEdges(const dense::TriangleMesh& mesh,
   return edges;
 }
 
-// Calls visit(texel of chart c, RGB gap other − own in 0..255) at points along chart c's seam
+// Calls visit(point in chart c's patch, RGB gap other − own in 0..255) along chart c's seam
 // edges, about two per texel, reading the patches `patches` (one per chart).
 template <typename Visit>
 void ForEachSeamSample(const std::vector<Chart>& charts, const std::vector<cv::Mat>& patches,
