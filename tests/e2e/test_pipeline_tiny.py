@@ -165,10 +165,19 @@ class PipelineTinyTest(unittest.TestCase):
             self.skipTest("npm gltf-validator not installed (deploy/install-deps.sh installs it)")
         glb = os.path.join(self.out, "model.glb")
         self.assertTrue(os.path.exists(glb), self.log[-4000:])
+        # Every tile too (issue 6: "every glb and every tile"); 61 on a tiny7b job.
+        tiles = sorted(os.path.join(root, name)
+                       for root, _, names in os.walk(os.path.join(self.out, "tiles"))
+                       for name in names if name.endswith(".glb"))
+        self.assertGreater(len(tiles), 4, tiles)
         run = subprocess.run(["node", os.path.join(os.environ["CITYMESH_SOURCE_DIR"], "worker",
-                                                   "export", "validate_gltf.js"), modules, glb],
-                             capture_output=True, text=True, timeout=120)
+                                                   "export", "validate_gltf.js"), modules, glb]
+                             + tiles, capture_output=True, text=True, timeout=300)
         self.assertEqual(run.returncode, 0, run.stdout + run.stderr)
+        reports = [json.loads(line) for line in run.stdout.splitlines() if line.strip()]
+        self.assertEqual(len(reports), 1 + len(tiles), run.stdout[-2000:])
+        for r in reports:
+            self.assertEqual((r["errors"], r["warnings"]), (0, 0), r)
         with open(os.path.join(self.out, "tiles", "tileset.json")) as f:
             tileset = json.load(f)
         self.assertEqual(tileset["asset"]["version"], "1.1")
